@@ -1,0 +1,235 @@
+"""A serial arm described by standard Denavit-Hartenberg parameters.
+
+Each joint i is revolute with ``theta_i = q_i + offset_i`` and the link transform::
+
+    A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)
+
+The last DH frame is the flange. ``fk`` returns ``T_base_flange``; the geometric Jacobian
+returns the flange origin's twist ``(v, omega)`` in the base or the flange frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vservo.errors import InputError, JointLimitError, UnreachableError
+from vservo.geometry import R_to_thetau, check_transform, rotation_angle
+
+if TYPE_CHECKING:
+    from vservo.robots.rvm1 import IKResult
+
+Array = NDArray[np.float64]
+
+#: Default limits of the generic numerical IK (damped least squares).
+NUMERIC_IK_ITERATIONS = 200
+NUMERIC_IK_RESTARTS = 12
+NUMERIC_IK_TOL = 1e-10
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> Array:
+    """Standard DH link transform ``Rz(theta) Tz(d) Tx(a) Rx(alpha)`` (4, 4)."""
+    ct, st = math.cos(theta), math.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class SerialArm:
+    """An immutable standard-DH arm with joint and speed limits (SI units, radians).
+
+    Attributes
+    ----------
+    name:
+        Model name (``"rv-m1"``, ``"puma560"``, or the robot file's ``name``).
+    dh:
+        (n, 4) rows ``(a_m, alpha_rad, d_m, offset_rad)``.
+    q_min, q_max:
+        (n,) joint limits (rad).
+    qd_max, qdd_max:
+        (n,) velocity (rad/s) and acceleration (rad/s^2) limits.
+    qddd_max:
+        (n,) jerk limits (rad/s^3) or None when there is no jerk limit.
+    ik_solver:
+        ``"rvm1"`` for the closed-form 5-DOF solver of :mod:`vservo.robots.rvm1`,
+        ``"numeric"`` for damped least squares on the full pose.
+    description, source:
+        Free text; where the values come from.
+    """
+
+    name: str
+    dh: Array
+    q_min: Array
+    q_max: Array
+    qd_max: Array
+    qdd_max: Array
+    qddd_max: Array | None = None
+    ik_solver: str = "numeric"
+    description: str = ""
+    source: str = ""
+    joint_names: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        dh = np.array(self.dh, dtype=float)
+        if dh.ndim != 2 or dh.shape[1] != 4 or dh.shape[0] < 1:
+            raise InputError(f"robot {self.name}: dh must be (n, 4), got shape {dh.shape}")
+        n = dh.shape[0]
+        object.__setattr__(self, "dh", dh)
+        for attr in ("q_min", "q_max", "qd_max", "qdd_max"):
+            v = np.array(getattr(self, attr), dtype=float).reshape(-1)
+            if v.shape != (n,):
+                raise InputError(f"robot {self.name}: {attr} must have {n} values, got {v.size}")
+            object.__setattr__(self, attr, v)
+        if self.qddd_max is not None:
+            j = np.array(self.qddd_max, dtype=float).reshape(-1)
+            if j.shape != (n,):
+                raise InputError(f"robot {self.name}: qddd_max must have {n} values")
+            object.__setattr__(self, "qddd_max", j)
+        if np.any(self.q_min >= self.q_max):
+            raise InputError(f"robot {self.name}: every q_min must be below its q_max")
+        if np.any(self.qd_max <= 0) or np.any(self.qdd_max <= 0):
+            raise InputError(f"robot {self.name}: speed and acceleration limits must be > 0")
+        if not self.joint_names:
+            object.__setattr__(self, "joint_names", tuple(f"q{i + 1}" for i in range(n)))
+        if self.ik_solver not in ("rvm1", "numeric"):
+            raise InputError(f"robot {self.name}: unknown ik solver {self.ik_solver!r}")
+
+    # ------------------------------------------------------------------ basic facts
+    @property
+    def dof(self) -> int:
+        return int(self.dh.shape[0])
+
+    @property
+    def kind(self) -> str:
+        return "arm"
+
+    def check_q(self, q: ArrayLike, name: str = "q") -> Array:
+        """Return ``q`` as a finite (n,) array (rad) or raise :class:`InputError`."""
+        a = np.asarray(q, dtype=float).reshape(-1)
+        if a.shape != (self.dof,):
+            raise InputError(f"{name}: {self.name} has {self.dof} joints, got {a.size} values")
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"{name}: joint values must be finite, got {a.tolist()}")
+        return a
+
+    def within_limits(self, q: ArrayLike, margin: float = 0.0) -> bool:
+        """True if every joint is within its limits shrunk by ``margin`` (rad)."""
+        a = np.asarray(q, dtype=float)
+        return bool(np.all(a >= self.q_min + margin - 1e-12) and np.all(a <= self.q_max - margin + 1e-12))
+
+    def check_limits(self, q: ArrayLike, name: str = "q") -> Array:
+        """Return ``q`` or raise :class:`JointLimitError` naming the first joint outside."""
+        a = self.check_q(q, name)
+        for i in range(self.dof):
+            if not (self.q_min[i] - 1e-12 <= a[i] <= self.q_max[i] + 1e-12):
+                raise JointLimitError(
+                    f"{name}: joint {i + 1} ({self.joint_names[i]}) = {math.degrees(a[i]):.2f} deg "
+                    f"is outside its limits [{math.degrees(self.q_min[i]):.1f}, "
+                    f"{math.degrees(self.q_max[i]):.1f}] deg"
+                )
+        return a
+
+    # ------------------------------------------------------------------ kinematics
+    def fk_all(self, q: ArrayLike) -> Array:
+        """Poses of every DH frame: (n + 1, 4, 4), ``[0]`` the base, ``[n]`` the flange."""
+        qa = np.asarray(q, dtype=float)
+        out = np.empty((self.dof + 1, 4, 4))
+        T = np.eye(4)
+        out[0] = T
+        for i, (a, alpha, d, offset) in enumerate(self.dh):
+            T = T @ dh_transform(qa[i] + offset, d, a, alpha)
+            out[i + 1] = T
+        return out
+
+    def fk(self, q: ArrayLike) -> Array:
+        """``T_base_flange`` (4, 4) at joint angles ``q`` (n,) in radians."""
+        qa = np.asarray(q, dtype=float)
+        T = np.eye(4)
+        for i, (a, alpha, d, offset) in enumerate(self.dh):
+            T = T @ dh_transform(qa[i] + offset, d, a, alpha)
+        return T
+
+    def jacobian(self, q: ArrayLike, frame: str = "base") -> Array:
+        """Geometric Jacobian (6, n) of the flange origin, rows ``(v, omega)``.
+
+        ``frame="base"``: twist expressed in the base frame (``J_base``);
+        ``frame="flange"``: expressed in the flange frame (``J_flange = diag(R, R)^T J_base``).
+        """
+        Ts = self.fk_all(q)
+        p_e = Ts[-1, :3, 3]
+        J = np.empty((6, self.dof))
+        for i in range(self.dof):
+            z = Ts[i, :3, 2]
+            J[:3, i] = np.cross(z, p_e - Ts[i, :3, 3])
+            J[3:, i] = z
+        if frame == "base":
+            return J
+        if frame == "flange":
+            R = Ts[-1, :3, :3]
+            return np.vstack([R.T @ J[:3], R.T @ J[3:]])
+        raise InputError(f"jacobian frame must be 'base' or 'flange', got {frame!r}")
+
+    def manipulability(self, q: ArrayLike) -> float:
+        """Yoshikawa's measure ``sqrt(det(J^T J))`` of the base Jacobian (n <= 6)."""
+        J = self.jacobian(q)
+        return float(np.sqrt(max(np.linalg.det(J.T @ J), 0.0)))
+
+    # ------------------------------------------------------------------ inverse kinematics
+    def ik(self, T_base_flange: ArrayLike, q_near: ArrayLike | None = None) -> IKResult:
+        """Inverse kinematics of a flange pose; see :class:`vservo.robots.rvm1.IKResult`.
+
+        For ``ik_solver == "rvm1"`` every closed-form solution is returned and the requested
+        orientation is projected onto what a 5-DOF arm can reach; otherwise a damped
+        least-squares solve from several starts returns one solution.
+        Raises :class:`UnreachableError` when no solution inside the joint limits exists.
+        """
+        T = check_transform(T_base_flange, "T_base_flange")
+        qn = None if q_near is None else self.check_q(q_near, "q_near")
+        if self.ik_solver == "rvm1":
+            from vservo.robots.rvm1 import ik_rvm1
+
+            return ik_rvm1(self, T, q_near=qn)
+        return self._ik_numeric(T, qn)
+
+    def _ik_numeric(self, T: Array, q_near: Array | None) -> IKResult:
+        from vservo.robots.rvm1 import IKResult, IKSolution
+
+        rng = np.random.default_rng(0)
+        starts = [q_near if q_near is not None else 0.5 * (self.q_min + self.q_max)]
+        starts += [rng.uniform(self.q_min, self.q_max) for _ in range(NUMERIC_IK_RESTARTS)]
+        best: tuple[float, Array] | None = None
+        for q0 in starts:
+            q = np.clip(np.array(q0, dtype=float), self.q_min, self.q_max)
+            lam = 1e-2
+            for _ in range(NUMERIC_IK_ITERATIONS):
+                Tq = self.fk(q)
+                e = np.concatenate([T[:3, 3] - Tq[:3, 3], Tq[:3, :3] @ R_to_thetau(Tq[:3, :3].T @ T[:3, :3])])
+                if float(e @ e) < NUMERIC_IK_TOL**2:
+                    break
+                J = self.jacobian(q)
+                dq = J.T @ np.linalg.solve(J @ J.T + lam**2 * np.eye(6), e)
+                q = np.clip(q + dq, self.q_min, self.q_max)
+            Tq = self.fk(q)
+            err = float(np.linalg.norm(Tq[:3, 3] - T[:3, 3])) + rotation_angle(Tq[:3, :3].T @ T[:3, :3])
+            score = err + (1e-3 * float(np.linalg.norm(q - q_near)) if q_near is not None else 0.0)
+            if err < 1e-6 and (best is None or score < best[0]):
+                best = (score, q)
+        if best is None:
+            raise UnreachableError(
+                f"{self.name}: no joint vector inside the limits reaches the pose "
+                f"(numerical IK from {len(starts)} starts did not converge)"
+            )
+        q = best[1]
+        sol = IKSolution(q=q, label="numeric", within_limits=True)
+        return IKResult(q=q, solutions=(sol,), T_base_flange=self.fk(q), dropped_rotation_rad=0.0)
