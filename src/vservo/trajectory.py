@@ -103,7 +103,9 @@ class JointLimits:
         )
 
 
-def _positive_vector(v: ArrayLike, name: str, *, n: int | None = None, allow_inf: bool = False) -> Array:
+def _positive_vector(
+    v: ArrayLike, name: str, *, n: int | None = None, allow_inf: bool = False
+) -> Array:
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.size == 0:
         raise InputError(f"{name}: needs at least one value")
@@ -116,7 +118,9 @@ def _positive_vector(v: ArrayLike, name: str, *, n: int | None = None, allow_inf
     return a
 
 
-def _check_endpoints(q_start: ArrayLike, q_goal: ArrayLike, limits: JointLimits) -> tuple[Array, Array]:
+def _check_endpoints(
+    q_start: ArrayLike, q_goal: ArrayLike, limits: JointLimits
+) -> tuple[Array, Array]:
     qs = np.asarray(q_start, dtype=float).reshape(-1)
     qg = np.asarray(q_goal, dtype=float).reshape(-1)
     for name, q in (("q_start", qs), ("q_goal", qg)):
@@ -128,7 +132,9 @@ def _check_endpoints(q_start: ArrayLike, q_goal: ArrayLike, limits: JointLimits)
 
 
 # --------------------------------------------------------------------------- analytic bound
-def minimum_time_1dof(distance: float, v_max: float, a_max: float, j_max: float | None = None) -> float:
+def minimum_time_1dof(
+    distance: float, v_max: float, a_max: float, j_max: float | None = None
+) -> float:
     """Minimum time (s) of a rest-to-rest motion of ``|distance|`` under symmetric limits.
 
     Without a jerk limit (``j_max`` None or inf), the bang-coast-bang (trapezoidal) profile::
@@ -314,7 +320,9 @@ class JointTrajectory:
         return self.sample(t)
 
 
-def plan_time_optimal(q_start: ArrayLike, q_goal: ArrayLike, limits: JointLimits) -> JointTrajectory:
+def plan_time_optimal(
+    q_start: ArrayLike, q_goal: ArrayLike, limits: JointLimits
+) -> JointTrajectory:
     """The time-optimal synchronised rest-to-rest trajectory ``q_start -> q_goal`` (ruckig).
 
     Parameters
