@@ -58,12 +58,16 @@ class Camera:
     def __post_init__(self) -> None:
         d = np.asarray(self.distortion, dtype=float).reshape(-1)
         if d.shape != (5,):
-            raise InputError(f"camera distortion: expected 5 values (k1, k2, p1, p2, k3), got {d.size}")
+            raise InputError(
+                f"camera distortion: expected 5 values (k1, k2, p1, p2, k3), got {d.size}"
+            )
         object.__setattr__(self, "distortion", d)
         if self.width_px <= 0 or self.height_px <= 0:
             raise InputError(f"camera size must be positive, got {self.width_px}x{self.height_px}")
         if not (self.fx > 0 and self.fy > 0):
-            raise InputError(f"camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+            raise InputError(
+                f"camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}"
+            )
 
     @property
     def K(self) -> Array:

@@ -215,7 +215,9 @@ _MISSING = object()
 Validator = Callable[[_Ctx, str, str, Any], Any]
 
 
-def _float(*, min_: float = -math.inf, max_: float = math.inf, strict_min: bool = False) -> Validator:
+def _float(
+    *, min_: float = -math.inf, max_: float = math.inf, strict_min: bool = False
+) -> Validator:
     def check(ctx: _Ctx, sec: str, key: str, v: Any) -> float:
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ctx.fail(sec, key, v, "expected a number")
@@ -467,7 +469,9 @@ def parse_scenario(text: str, *, source: str, base_dir: Path | None = None) -> S
             "target", "colors", list(colors), f"expected {len(points)} colours, one per point"
         )
     if len(points) < 4:
-        raise ctx.fail("target", "points_m", points.tolist(), "need at least 4 points for pose estimation")
+        raise ctx.fail(
+            "target", "points_m", points.tolist(), "need at least 4 points for pose estimation"
+        )
     target = Target(
         points_m=points,
         colors=tuple(colors),
@@ -494,40 +498,65 @@ def parse_scenario(text: str, *, source: str, base_dir: Path | None = None) -> S
     if isinstance(robot, FreeCamera):
         for k in ("q_start_deg", "q_goal_deg"):
             if k in r:
-                raise ctx.fail("robot", k, r[k].tolist(), "a free camera has no joints; use camera_start / camera_goal")
+                raise ctx.fail(
+                    "robot",
+                    k,
+                    r[k].tolist(),
+                    "a free camera has no joints; use camera_start / camera_goal",
+                )
         if "camera_start" not in r:
             raise ctx.fail("robot", "camera_start", _MISSING, "missing key (free camera)")
         robot = robot.with_limits(r.get("v_max_m_s", math.inf), r.get("w_max_rad_s", math.inf))
         T_start = r["camera_start"]
         if "camera_goal" in r and "camera_to_object" in v["goal"]:
-            raise ctx.fail("goal", "camera_to_object", _MISSING, "give either [robot] camera_goal or [goal] camera_to_object")
+            raise ctx.fail(
+                "goal",
+                "camera_to_object",
+                _MISSING,
+                "give either [robot] camera_goal or [goal] camera_to_object",
+            )
         if "camera_goal" in r:
             T_goal = r["camera_goal"]
         elif "camera_to_object" in v["goal"]:
             T_goal = T_base_object @ invert(v["goal"]["camera_to_object"])
         else:
-            raise ctx.fail("robot", "camera_goal", _MISSING, "missing key (or give [goal] camera_to_object)")
+            raise ctx.fail(
+                "robot", "camera_goal", _MISSING, "missing key (or give [goal] camera_to_object)"
+            )
     else:
         arm = robot
         for k in ("camera_start", "camera_goal", "v_max_m_s", "w_max_rad_s"):
             if k in r:
-                raise ctx.fail("robot", k, _MISSING, f"only for model = 'free-camera', not {arm.name}")
+                raise ctx.fail(
+                    "robot", k, _MISSING, f"only for model = 'free-camera', not {arm.name}"
+                )
         if "q_start_deg" not in r:
             raise ctx.fail("robot", "q_start_deg", _MISSING, "missing key")
         q_start = _joint_vector(ctx, arm, "q_start_deg", r["q_start_deg"])
         if "q_goal_deg" in r and "camera_to_object" in v["goal"]:
-            raise ctx.fail("goal", "camera_to_object", _MISSING, "give either [robot] q_goal_deg or [goal] camera_to_object")
+            raise ctx.fail(
+                "goal",
+                "camera_to_object",
+                _MISSING,
+                "give either [robot] q_goal_deg or [goal] camera_to_object",
+            )
         if "q_goal_deg" in r:
             q_goal = _joint_vector(ctx, arm, "q_goal_deg", r["q_goal_deg"])
         elif "camera_to_object" in v["goal"]:
-            T_base_flange = T_base_object @ invert(v["goal"]["camera_to_object"]) @ invert(T_flange_cam)
+            T_base_flange = (
+                T_base_object @ invert(v["goal"]["camera_to_object"]) @ invert(T_flange_cam)
+            )
             try:
                 ik = arm.ik(T_base_flange, q_near=q_start)
             except UnreachableError as exc:
-                raise ctx.fail("goal", "camera_to_object", _MISSING, f"goal unreachable: {exc}") from None
+                raise ctx.fail(
+                    "goal", "camera_to_object", _MISSING, f"goal unreachable: {exc}"
+                ) from None
             q_goal, dropped = ik.q, ik.dropped_rotation_rad
         else:
-            raise ctx.fail("robot", "q_goal_deg", _MISSING, "missing key (or give [goal] camera_to_object)")
+            raise ctx.fail(
+                "robot", "q_goal_deg", _MISSING, "missing key (or give [goal] camera_to_object)"
+            )
         T_start = arm.fk(q_start) @ T_flange_cam
         T_goal = arm.fk(q_goal) @ T_flange_cam
 
@@ -556,7 +585,12 @@ def parse_scenario(text: str, *, source: str, base_dir: Path | None = None) -> S
 
 def _joint_vector(ctx: _Ctx, arm: SerialArm, key: str, values: Array) -> Array:
     if values.shape != (arm.dof,):
-        raise ctx.fail("robot", key, values.tolist(), f"{arm.name} has {arm.dof} joints, got {values.size} values")
+        raise ctx.fail(
+            "robot",
+            key,
+            values.tolist(),
+            f"{arm.name} has {arm.dof} joints, got {values.size} values",
+        )
     q = np.radians(values)
     for i in range(arm.dof):
         if not (arm.q_min[i] - 1e-12 <= q[i] <= arm.q_max[i] + 1e-12):
@@ -585,5 +619,8 @@ def _check_visible(ctx: _Ctx, scenario: Scenario, which: str, T_base_cam: Array)
         if not scenario.is_arm:
             key = "camera_start" if which == "start" else "camera_goal"
         raise ctx.fail(
-            "robot", key, _MISSING, f"target not visible at the {which}: point {i + 1} ({color}) {why}"
+            "robot",
+            key,
+            _MISSING,
+            f"target not visible at the {which}: point {i + 1} ({color}) {why}",
         )

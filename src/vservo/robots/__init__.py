@@ -120,7 +120,9 @@ def parse_robot_toml(text: str, *, source: str) -> SerialArm:
         raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
     unknown = set(data) - _TOP_KEYS
     if unknown:
-        raise RobotFileError(f"{source}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP_KEYS)}")
+        raise RobotFileError(
+            f"{source}: unknown key(s) {sorted(unknown)}; allowed: {sorted(_TOP_KEYS)}"
+        )
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise RobotFileError(f"{source}: 'name' must be a non-empty string")
@@ -152,14 +154,17 @@ def parse_robot_toml(text: str, *, source: str) -> SerialArm:
         lim["qd"].append(math.radians(v["qd_max_deg_s"]))
         lim["qdd"].append(math.radians(v["qdd_max_deg_s2"]))
         if "qddd_max_deg_s3" in j:
-            jerk.append(math.radians(_number(source, f"{where}.qddd_max_deg_s3", j["qddd_max_deg_s3"])))
+            jerk.append(
+                math.radians(_number(source, f"{where}.qddd_max_deg_s3", j["qddd_max_deg_s3"]))
+            )
         nm = j.get("name", f"q{i}")
         if not isinstance(nm, str):
             raise RobotFileError(f"{source}: {where}.name must be a string")
         names.append(nm)
         if v["q_min_deg"] >= v["q_max_deg"]:
             raise RobotFileError(
-                f"{source}: {where}: q_min_deg = {v['q_min_deg']} must be below q_max_deg = {v['q_max_deg']}"
+                f"{source}: {where}: q_min_deg = {v['q_min_deg']} must be below "
+                f"q_max_deg = {v['q_max_deg']}"
             )
         for k in ("qd_max_deg_s", "qdd_max_deg_s2"):
             if v[k] <= 0:

@@ -126,7 +126,9 @@ class SerialArm:
     def within_limits(self, q: ArrayLike, margin: float = 0.0) -> bool:
         """True if every joint is within its limits shrunk by ``margin`` (rad)."""
         a = np.asarray(q, dtype=float)
-        return bool(np.all(a >= self.q_min + margin - 1e-12) and np.all(a <= self.q_max - margin + 1e-12))
+        return bool(
+            np.all(a >= self.q_min + margin - 1e-12) and np.all(a <= self.q_max - margin + 1e-12)
+        )
 
     def check_limits(self, q: ArrayLike, name: str = "q") -> Array:
         """Return ``q`` or raise :class:`JointLimitError` naming the first joint outside."""
@@ -214,14 +216,18 @@ class SerialArm:
             lam = 1e-2
             for _ in range(NUMERIC_IK_ITERATIONS):
                 Tq = self.fk(q)
-                e = np.concatenate([T[:3, 3] - Tq[:3, 3], Tq[:3, :3] @ R_to_thetau(Tq[:3, :3].T @ T[:3, :3])])
+                e = np.concatenate(
+                    [T[:3, 3] - Tq[:3, 3], Tq[:3, :3] @ R_to_thetau(Tq[:3, :3].T @ T[:3, :3])]
+                )
                 if float(e @ e) < NUMERIC_IK_TOL**2:
                     break
                 J = self.jacobian(q)
                 dq = J.T @ np.linalg.solve(J @ J.T + lam**2 * np.eye(6), e)
                 q = np.clip(q + dq, self.q_min, self.q_max)
             Tq = self.fk(q)
-            err = float(np.linalg.norm(Tq[:3, 3] - T[:3, 3])) + rotation_angle(Tq[:3, :3].T @ T[:3, :3])
+            err = float(np.linalg.norm(Tq[:3, 3] - T[:3, 3])) + rotation_angle(
+                Tq[:3, :3].T @ T[:3, :3]
+            )
             score = err + (1e-3 * float(np.linalg.norm(q - q_near)) if q_near is not None else 0.0)
             if err < 1e-6 and (best is None or score < best[0]):
                 best = (score, q)
