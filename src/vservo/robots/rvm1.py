@@ -136,8 +136,8 @@ def project_to_reachable(T_base_flange: Array) -> tuple[Array, float]:
     norm = float(np.linalg.norm(a_in))
     if norm < 1e-12:
         # Approach perpendicular to the plane: every in-plane direction is 90 deg away; take
-        # the one toward the vertical.
-        a_in = np.cross(n, np.cross(np.array([0.0, 0.0, 1.0]), n))
+        # the tool pointing down, the usual grasp direction.
+        a_in = np.array([0.0, 0.0, -1.0])
         norm = float(np.linalg.norm(a_in))
     a_in /= norm
     Q = rotation_between(a, a_in)
