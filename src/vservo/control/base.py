@@ -1,0 +1,466 @@
+"""The small interface every controller implements, its commands, options and the registry.
+
+A controller is a stateful object (gains, memory) with two methods::
+
+    reset(context: ControlContext) -> None      # once per run, before the first update
+    update(obs: Observation) -> Command | None  # once per control period
+
+and the simulator (:mod:`vservo.sim`) realises the command it returns, on a free camera or an
+arm. Commands are frozen dataclasses:
+
+* :class:`TaskCommand` ``(error e (m,), interaction L_e (m, 6), gain)``: a task function with
+  ``de/dt = L_e v_c`` where ``v_c = (v, omega)`` is the camera twist in the camera frame. The
+  executor realises ``v_c = -gain L_e^+ e`` on a free camera, and
+  ``qd = -gain J^+ e`` with ``J = L_e cV_f fJ(q)`` (m, n) on an arm (damped least squares
+  with ``damping``), so a law is written once for both;
+* :class:`TwistCommand`: a camera twist (6,) in the camera frame;
+* :class:`JointVelocityCommand`: joint velocities (n,) rad/s (arms only);
+* :class:`TrajectoryCommand`: follow a joint trajectory from now on (arms only): an object
+  with ``sample(t_s)`` returning ``.q`` / ``.qd`` (such as
+  :class:`vservo.trajectory.JointTrajectory`), or a callable ``t_s -> (q, qd)``; ``t_s``
+  counts from the moment the trajectory starts.
+
+Every command has ``delay_s``: the robot stands still that long before the command takes
+effect (planning or vision latency), and the time counts in the convergence time.
+Returning ``None`` from ``update`` means "carry on": keep following the active trajectory, or
+stand still when there is none.
+
+Controllers register themselves by name with :func:`register_controller`;
+:func:`make_controller` builds one from :class:`ServoOptions`. The laws of this package
+(``ibvs``, ``pbvs``, ``hvs``) and the plug-ins ``nmt`` and ``fast`` (when present) are
+imported on the first registry lookup.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vservo.errors import InputError
+
+if TYPE_CHECKING:
+    from vservo.sim.world import Belief
+
+Array = NDArray[np.float64]
+
+
+# --------------------------------------------------------------------------- options
+@dataclass(frozen=True)
+class ServoOptions:
+    """Options shared by the controllers (scenario ``[controller]`` table and command line).
+
+    Attributes
+    ----------
+    gain:
+        lambda (1/s) of ``de/dt = -lambda e``.
+    interaction:
+        IBVS: interaction matrix at the ``"current"`` features, the ``"desired"`` ones, or the
+        ``"mean"`` of the two (Malis 2004: ``(L + L*) / 2``).
+    depth:
+        IBVS with the current matrix: depth of each point from the simulation (``"true"``), the
+        desired depth for all steps (``"desired"``), or from the PnP pose estimate
+        (``"estimated"``).
+    rotation:
+        PBVS: rotation error as ``"thetau"`` or ``"rpy"`` (the thesis's choice).
+    adaptive_gain:
+        ``(lambda0, lambda_inf, slope0)``: ViSP's ``lambda(x) = a exp(-b x) + c`` of
+        ``x = ||e||_inf`` with ``lambda(0) = lambda0``, ``lambda(inf) = lambda_inf`` and
+        ``lambda'(0) = -slope0`` (so ``a = lambda0 - lambda_inf``, ``b = slope0 / a``,
+        ``c = lambda_inf``); None: the constant ``gain``.
+    damping:
+        mu of the damped least squares ``J^T (J J^T + mu^2 I)^-1`` (0: plain pseudo-inverse).
+    vision_latency_s:
+        Time (s) an image takes to be processed; used by look-then-move controllers.
+    extra:
+        Options of plug-in controllers, passed through unchecked.
+    """
+
+    gain: float = 0.5
+    interaction: str = "current"
+    depth: str = "true"
+    rotation: str = "thetau"
+    adaptive_gain: tuple[float, float, float] | None = None
+    damping: float = 0.0
+    vision_latency_s: float = 0.0
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.gain) and self.gain > 0):
+            raise InputError(f"gain must be > 0 (1/s), got {self.gain!r}")
+        _choice("interaction", self.interaction, ("current", "desired", "mean"))
+        _choice("depth", self.depth, ("true", "desired", "estimated"))
+        _choice("rotation", self.rotation, ("thetau", "rpy"))
+        if not (math.isfinite(self.damping) and self.damping >= 0):
+            raise InputError(f"damping must be >= 0, got {self.damping!r}")
+        if not (math.isfinite(self.vision_latency_s) and self.vision_latency_s >= 0):
+            raise InputError(f"vision_latency_s must be >= 0, got {self.vision_latency_s!r}")
+        if self.adaptive_gain is not None:
+            g = tuple(float(x) for x in self.adaptive_gain)
+            if len(g) != 3 or not all(math.isfinite(x) for x in g):
+                raise InputError(
+                    f"adaptive_gain must be 3 numbers [lambda0, lambda_inf, slope0], got {g!r}"
+                )
+            if g[0] <= 0 or g[1] <= 0 or g[2] < 0:
+                raise InputError(
+                    f"adaptive_gain = {list(g)}: lambda0, lambda_inf must be > 0, slope0 >= 0"
+                )
+            object.__setattr__(self, "adaptive_gain", g)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> ServoOptions:
+        """Options from a mapping such as a scenario's ``[controller]`` table.
+
+        Unknown keys go to :attr:`extra` (plug-ins read them); ``None`` values are ignored.
+        """
+        known = {f.name for f in fields(cls)} - {"extra"}
+        kwargs: dict[str, Any] = {}
+        extra: dict[str, Any] = {}
+        for k, v in values.items():
+            if v is None:
+                continue
+            if k in known:
+                kwargs[k] = tuple(v) if k == "adaptive_gain" else v
+            else:
+                extra[k] = v
+        return cls(**kwargs, extra=extra)
+
+    def updated(self, values: Mapping[str, Any]) -> ServoOptions:
+        """A copy with the non-None entries of ``values`` replacing these (command line)."""
+        merged: dict[str, Any] = dict(self.extra)
+        merged.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"})
+        merged.update({k: v for k, v in values.items() if v is not None})
+        return ServoOptions.from_mapping(merged)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dictionary (for JSON)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["adaptive_gain"] = None if self.adaptive_gain is None else list(self.adaptive_gain)
+        out["extra"] = dict(self.extra)
+        return out
+
+
+def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise InputError(f"{name} = {value!r}: must be one of {', '.join(map(repr, choices))}")
+
+
+def adaptive_gain(x: float, lambda0: float, lambda_inf: float, slope0: float) -> float:
+    """ViSP's adaptive gain ``lambda(x) = a exp(-b x) + c`` (vpAdaptiveGain).
+
+    ``a = lambda0 - lambda_inf``, ``b = slope0 / a``, ``c = lambda_inf``; so ``lambda(0) =
+    lambda0``, ``lambda(inf) = lambda_inf`` and the slope at 0 is ``-slope0``. ``x`` is the
+    infinity norm of the task error. With ``lambda0 == lambda_inf`` the gain is constant.
+    """
+    a = lambda0 - lambda_inf
+    if a == 0.0:
+        return lambda_inf
+    b = slope0 / a
+    return a * math.exp(-b * x) + lambda_inf
+
+
+def gain_for(options: ServoOptions, e: Array) -> float:
+    """The gain to use for task error ``e``: adaptive if configured, else ``options.gain``."""
+    if options.adaptive_gain is None:
+        return options.gain
+    return adaptive_gain(float(np.max(np.abs(e))) if e.size else 0.0, *options.adaptive_gain)
+
+
+# --------------------------------------------------------------------------- observations
+@dataclass(frozen=True)
+class Goal:
+    """What a controller knows of the goal, all from the desired image and the belief.
+
+    Attributes
+    ----------
+    uv_px:
+        (N, 2) desired pixels: what the (true) camera sees at the goal configuration.
+    xy:
+        (N, 2) their normalised coordinates with the believed camera.
+    Z_m:
+        (N,) believed depth of each point at the goal (m): from :attr:`T_camd_obj` plus the
+        scenario's ``object_depth_error_m``.
+    T_camd_obj:
+        (4, 4) pose of the object in the desired camera frame, estimated from the desired
+        image with the believed camera model (PnP).
+    """
+
+    uv_px: Array
+    xy: Array
+    Z_m: Array
+    T_camd_obj: Array
+
+
+@dataclass(frozen=True)
+class ControlContext:
+    """Everything a controller is told once per run.
+
+    Attributes
+    ----------
+    belief:
+        The believed model (:class:`vservo.sim.world.Belief`): robot, camera, hand-eye,
+        target points; controllers never see the true world.
+    goal:
+        The desired features and pose.
+    dt_s:
+        Control period (s).
+    q_start:
+        (n,) initial joint angles (rad), None for a free camera.
+    """
+
+    belief: Belief
+    goal: Goal
+    dt_s: float
+    q_start: Array | None = None
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One measurement as a controller sees it (at time ``t_s``).
+
+    Attributes
+    ----------
+    t_s:
+        Time since the start of the run (s).
+    uv_px:
+        (N, 2) measured pixels (u, v) (noise included).
+    xy:
+        (N, 2) normalised coordinates of ``uv_px`` with the believed camera (undistorted).
+    Z_m:
+        (N,) depth of each point (m) as the simulation knows it (true depth plus depth noise);
+        what ``depth = "true"`` uses.
+    q:
+        (n,) joint angles (rad) read from the encoders, None for a free camera.
+    pose_fn:
+        Callable returning ``T_cam_obj`` (4, 4) estimated from ``uv_px`` with the believed
+        model; called lazily through :attr:`T_cam_obj` (pose estimation costs time).
+    """
+
+    t_s: float
+    uv_px: Array
+    xy: Array
+    Z_m: Array
+    q: Array | None
+    pose_fn: Callable[[], Array] = field(repr=False, compare=False)
+
+    @cached_property
+    def T_cam_obj(self) -> Array:
+        """(4, 4) estimated pose of the object in the current camera frame (cached)."""
+        return self.pose_fn()
+
+
+# --------------------------------------------------------------------------- commands
+@dataclass(frozen=True)
+class TaskCommand:
+    """Regulate the task error ``e`` (m,) with ``de/dt = L_e v_c``, ``L_e`` (m, 6).
+
+    The executor applies ``v_c = -gain L_e^+ e`` (free camera) or ``qd = -gain J^+ e`` with
+    ``J = L_e cV_f fJ`` (arm). ``feedforward`` (6,) is an optional camera twist the law adds
+    outside the inversion (unused by the laws here, kept for plug-ins).
+    """
+
+    error: Array
+    interaction: Array
+    gain: float
+    delay_s: float = 0.0
+    feedforward: Array | None = None
+
+
+@dataclass(frozen=True)
+class TwistCommand:
+    """Move the camera with twist ``(v, omega)`` (6,) in m/s, rad/s, camera frame."""
+
+    twist_cam: Array
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class JointVelocityCommand:
+    """Move the arm's joints at ``qd`` (n,) rad/s (saturated by the arm's limits)."""
+
+    qd: Array
+    delay_s: float = 0.0
+
+
+@runtime_checkable
+class Sampler(Protocol):
+    """Anything with ``sample(t_s)`` returning an object with ``.q`` and ``.qd`` arrays."""
+
+    def sample(self, t_s: Any) -> Any: ...
+
+
+@dataclass(frozen=True)
+class TrajectoryCommand:
+    """Follow a joint trajectory from now (arms only).
+
+    Attributes
+    ----------
+    trajectory:
+        A :class:`Sampler` (e.g. :class:`vservo.trajectory.JointTrajectory`; ``.q`` may be
+        (n,) or (1, n)) or a callable ``t_s -> (q, qd)``; ``t_s`` is the time since the
+        trajectory started (after ``delay_s``).
+    duration_s:
+        How long it lasts (s); None: read ``trajectory.duration_s``. After it the arm stays at
+        the trajectory's end and the controller is asked again.
+    delay_s:
+        Planning / vision latency (s) before the motion starts; the arm stands still.
+    """
+
+    trajectory: Sampler | Callable[[float], tuple[Array, Array]]
+    duration_s: float | None = None
+    delay_s: float = 0.0
+
+    def resolved_duration_s(self) -> float:
+        d = self.duration_s
+        if d is None:
+            d = getattr(self.trajectory, "duration_s", None)
+        if d is None or not math.isfinite(float(d)) or float(d) < 0:
+            raise InputError("TrajectoryCommand: give duration_s (s) or a trajectory with one")
+        return float(d)
+
+    def at(self, t_s: float) -> tuple[Array, Array]:
+        """``(q (n,), qd (n,))`` at ``t_s`` seconds into the trajectory."""
+        tr = self.trajectory
+        if isinstance(tr, Sampler):
+            s = tr.sample(np.array([t_s]))
+            return np.asarray(s.q, dtype=float).reshape(-1), np.asarray(s.qd, dtype=float).reshape(
+                -1
+            )
+        q, qd = tr(t_s)
+        return np.asarray(q, dtype=float).reshape(-1), np.asarray(qd, dtype=float).reshape(-1)
+
+
+Command = TaskCommand | TwistCommand | JointVelocityCommand | TrajectoryCommand
+
+
+# --------------------------------------------------------------------------- interface
+@runtime_checkable
+class Controller(Protocol):
+    """What the simulator (and the robot driver) needs from a controller."""
+
+    name: str
+
+    def reset(self, context: ControlContext) -> None:
+        """Start a run: remember the goal and the belief, clear any memory."""
+
+    def update(self, obs: Observation) -> Command | None:
+        """The command for this control period; None: carry on (see the module docstring)."""
+
+    def extra(self) -> Mapping[str, Any]:
+        """Fields to add to the run's result (JSON), e.g. a planned trajectory's duration."""
+
+
+class BaseController:
+    """Convenience base: stores options and context; subclasses write :meth:`update`."""
+
+    name = "base"
+
+    def __init__(self, options: ServoOptions) -> None:
+        self.options = options
+        self._context: ControlContext | None = None
+
+    @property
+    def context(self) -> ControlContext:
+        if self._context is None:
+            raise RuntimeError(f"controller {self.name}: reset() was not called")
+        return self._context
+
+    def reset(self, context: ControlContext) -> None:
+        self._context = context
+
+    def update(self, obs: Observation) -> Command | None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def extra(self) -> Mapping[str, Any]:
+        return {}
+
+
+# --------------------------------------------------------------------------- registry
+@dataclass(frozen=True)
+class ControllerInfo:
+    """A registered controller.
+
+    Attributes
+    ----------
+    name:
+        Name on the command line (``--controller NAME``).
+    factory:
+        ``factory(options: ServoOptions) -> Controller``.
+    description:
+        One line for ``--help`` and tables.
+    thesis_time_s:
+        The thesis's convergence time for it (Table 5.1), None if it has none.
+    """
+
+    name: str
+    factory: Callable[[ServoOptions], Controller]
+    description: str = ""
+    thesis_time_s: float | None = None
+
+
+_REGISTRY: dict[str, ControllerInfo] = {}
+#: Modules imported on the first lookup so that their controllers register; plug-ins that
+#: are not installed yet (``nmt``, ``fast``) are skipped.
+_BUILTIN_MODULES: tuple[str, ...] = (
+    "vservo.control.ibvs",
+    "vservo.control.pbvs",
+    "vservo.control.hvs",
+)
+_PLUGIN_MODULES: tuple[str, ...] = ("vservo.control.nmt", "vservo.control.fast")
+_loaded = False
+
+
+def register_controller(
+    name: str,
+    factory: Callable[[ServoOptions], Controller],
+    *,
+    description: str = "",
+    thesis_time_s: float | None = None,
+) -> None:
+    """Register (or replace) a controller under ``name``."""
+    _REGISTRY[name] = ControllerInfo(name, factory, description, thesis_time_s)
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for mod in _BUILTIN_MODULES:
+        importlib.import_module(mod)
+    for mod in _PLUGIN_MODULES:
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != mod:
+                raise
+
+
+def available_controllers() -> dict[str, ControllerInfo]:
+    """Registered controllers by name, in registration order."""
+    _load()
+    return dict(_REGISTRY)
+
+
+def make_controller(
+    name: str, options: ServoOptions | Mapping[str, Any] | None = None
+) -> Controller:
+    """Build the controller registered as ``name``; :class:`InputError` for unknown names."""
+    _load()
+    if name not in _REGISTRY:
+        raise InputError(
+            f"unknown controller {name!r}; available: {', '.join(_REGISTRY) or '(none)'}"
+        )
+    if options is None:
+        opts = ServoOptions()
+    elif isinstance(options, ServoOptions):
+        opts = options
+    else:
+        opts = ServoOptions.from_mapping(options)
+    return _REGISTRY[name].factory(opts)

@@ -1,0 +1,104 @@
+"""Hybrid 2-1/2-D visual servoing (Malis, Chaumette & Boudet 1999; thesis eqs. 2.36-2.39).
+
+The task stacks an image point, its depth ratio and the rotation::
+
+    e = (x - x*, y - y*, log(Z / Z*), theta u(c*R_c))     (6,)
+
+with ``(x, y)`` the normalised coordinates of the reference point, ``Z`` its depth, and
+``theta u`` of ``c*R_c`` the rotation from the current to the desired camera (as in
+:mod:`vservo.control.pbvs`). Its interaction matrix is block triangular::
+
+    L_e = [[L_v, L_w], [0, L_thetau]]
+    L_v = (1 / Z) [[-1, 0, x], [0, -1, y], [0, 0, -1]]
+    L_w = [[x y, -(1 + x^2), y], [1 + y^2, -x y, -x], [-y, x, 0]]
+
+so the rotation is controlled by ``theta u`` alone and the translation by the image point
+and ``log(Z / Z*)`` once the rotation is compensated (thesis eq. 2.39,
+``v = -L_v^+ (L_w omega + lambda e_t)``); the executor's ``-lambda L_e^+ e`` is exactly that.
+``Z`` and ``c*R_c`` come from the pose estimated with the believed model (Malis uses a
+homography; with a known model PnP gives the same quantities).
+
+The reference point is the option ``hvs_point`` (``[controller]`` extra): ``"centroid"``
+(default; the centroid of the target's points, projected) or a point's index (0-based).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vservo.control.base import (
+    BaseController,
+    ControlContext,
+    Observation,
+    TaskCommand,
+    gain_for,
+    register_controller,
+)
+from vservo.control.pbvs import interaction_thetau
+from vservo.errors import InputError
+from vservo.geometry import R_to_thetau, invert
+
+Array = NDArray[np.float64]
+
+
+def hvs_task(P_cam: Array, P_camd: Array, R_camd_cam: Array) -> tuple[Array, Array]:
+    """The 2-1/2-D task ``(e (6,), L_e (6, 6))``.
+
+    Parameters
+    ----------
+    P_cam, P_camd:
+        (3,) the reference point in the current and the desired camera frame (m).
+    R_camd_cam:
+        (3, 3) rotation of the current camera in the desired camera frame (``c*R_c``).
+    """
+    X, Y, Z = P_cam
+    x, y = X / Z, Y / Z
+    xd, yd, Zd = P_camd[0] / P_camd[2], P_camd[1] / P_camd[2], P_camd[2]
+    tu = R_to_thetau(R_camd_cam)
+    e = np.array([x - xd, y - yd, math.log(Z / Zd), tu[0], tu[1], tu[2]])
+    iz = 1.0 / Z
+    L = np.zeros((6, 6))
+    L[0, :] = [-iz, 0.0, x * iz, x * y, -(1.0 + x * x), y]
+    L[1, :] = [0.0, -iz, y * iz, 1.0 + y * y, -x * y, -x]
+    L[2, :] = [0.0, 0.0, -iz, -y, x, 0.0]
+    L[3:, 3:] = interaction_thetau(tu)
+    return e, L
+
+
+class HVS(BaseController):
+    """2-1/2-D servoing with the options ``gain``, ``adaptive_gain`` and ``hvs_point``."""
+
+    name = "hvs"
+
+    def reset(self, context: ControlContext) -> None:
+        super().reset(context)
+        P = context.belief.points_obj_m
+        which = self.options.extra.get("hvs_point", "centroid")
+        if which == "centroid":
+            self._P_obj = P.mean(axis=0)
+        elif isinstance(which, int) and not isinstance(which, bool) and 0 <= which < len(P):
+            self._P_obj = P[which]
+        else:
+            raise InputError(
+                f"hvs_point = {which!r}: must be 'centroid' or a point index 0..{len(P) - 1}"
+            )
+        T = context.goal.T_camd_obj
+        self._P_camd = T[:3, :3] @ self._P_obj + T[:3, 3]
+
+    def update(self, obs: Observation) -> TaskCommand:
+        T_cam_obj = obs.T_cam_obj
+        T_camd_cam = self.context.goal.T_camd_obj @ invert(T_cam_obj)
+        P_cam = T_cam_obj[:3, :3] @ self._P_obj + T_cam_obj[:3, 3]
+        e, L = hvs_task(P_cam, self._P_camd, T_camd_cam[:3, :3])
+        return TaskCommand(error=e, interaction=L, gain=gain_for(self.options, e))
+
+
+register_controller(
+    "hvs",
+    HVS,
+    description="hybrid 2-1/2-D servoing (x, y, log Z/Z*, theta-u; Malis et al. 1999)",
+    thesis_time_s=21.32,
+)

@@ -1,0 +1,490 @@
+"""The simulation loop: measure, ask the controller, realise its command, advance the clock.
+
+At each control instant ``t_k`` the loop
+
+1. measures the features at the true camera pose (``measure(world, T_base_cam, rng)``,
+   :mod:`vservo.sim.measure`) and records a sample;
+2. checks the status: a point not visible ends the run with ``features_lost``; the 2-norm of
+   the stacked noise-free pixel error ``||s(t) - s*||`` below ``tolerance_px`` starts (or
+   continues) the *settle window*: when the error has stayed below the tolerance for
+   ``settle_s`` seconds (default :data:`SETTLE_STEPS` control periods) the run ends
+   ``converged``, with convergence time the *first* instant of that stretch and ``steps`` the
+   control updates applied before it; an error above the tolerance forgets the crossing.
+   ``max_time_s`` ends it with ``timeout`` (or ``converged`` when the error is below the
+   tolerance since a crossing, the run's end cutting the window short); an error above
+   ``diverge_factor`` times the initial one ends it ``diverged``;
+3. asks the controller for a command (:mod:`vservo.control.base`) and realises it over one
+   period ``dt_s`` (or the command's ``delay_s`` first, standing still, then the command):
+
+   * :class:`TaskCommand` ``(e, L_e, lambda)``: free camera ``v_c = -lambda L_e^+ e``
+     integrated with the exponential map and per-axis saturation (``FreeCamera.step``); arm
+     ``qd = -lambda J^+ e`` with ``J = L_e cV_f fJ(q)`` (m, n), ``cV_f`` the twist transform of
+     the believed hand-eye, ``fJ`` the flange-frame Jacobian, ``J^+`` the pseudo-inverse (SVD)
+     or, with ``damping`` mu > 0, the damped least squares ``(J^T J + mu^2 I)^-1 J^T``;
+   * :class:`TwistCommand`: the same with ``J = cV_f fJ``;
+   * :class:`JointVelocityCommand`: ``qd`` directly;
+   * :class:`TrajectoryCommand`: ``q(t)`` sampled from the trajectory; the last step is
+     shortened to end exactly at the trajectory's end.
+
+   Joint velocities are scaled down together (direction kept) so that no joint exceeds its
+   ``qd_max``; a joint that would cross its position limit ends the run with ``joint_limit``
+   before the step is taken (never a silent clamp). A task Jacobian whose smallest singular
+   value is below ``singular_rcond`` times its largest, with no damping, ends it with
+   ``singular``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vservo.camera import normalize_pixels
+from vservo.control.base import (
+    Command,
+    ControlContext,
+    Controller,
+    JointVelocityCommand,
+    Observation,
+    ServoOptions,
+    TaskCommand,
+    TrajectoryCommand,
+    TwistCommand,
+    make_controller,
+)
+from vservo.errors import InputError, VisionError
+from vservo.geometry import invert, se3_exp, twist_transform
+from vservo.robots import FreeCamera, SerialArm
+from vservo.scenario import Scenario
+from vservo.sim.measure import MeasureFn, get_measure, measure_ideal
+from vservo.sim.result import RunResult, Status
+from vservo.sim.world import World, build_world, estimate_T_cam_obj
+
+Array = NDArray[np.float64]
+
+#: Default settle window, in control periods, after the first crossing of the tolerance.
+SETTLE_STEPS = 10
+#: Default relative singular-value threshold of the task Jacobian.
+SINGULAR_RCOND = 1e-9
+#: Default growth of the pixel error (times the initial error) taken as divergence.
+DIVERGE_FACTOR = 100.0
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Settings of the loop (``[sim]`` of the scenario plus the executor's own).
+
+    Attributes
+    ----------
+    dt_s:
+        Control period (s).
+    max_time_s:
+        Longest run (s).
+    tolerance_px:
+        Convergence threshold on the 2-norm of the stacked pixel error (px).
+    settle_s:
+        Settle window after the first crossing (s); None: ``SETTLE_STEPS * dt_s``.
+    damping:
+        mu of the damped least squares (0: pseudo-inverse).
+    singular_rcond:
+        ``sigma_min / sigma_max`` below which the task Jacobian is singular (no damping).
+    diverge_factor:
+        Error growth (times the initial pixel error) that ends the run as ``diverged``.
+    """
+
+    dt_s: float = 0.04
+    max_time_s: float = 60.0
+    tolerance_px: float = 1.0
+    settle_s: float | None = None
+    damping: float = 0.0
+    singular_rcond: float = SINGULAR_RCOND
+    diverge_factor: float = DIVERGE_FACTOR
+
+    def __post_init__(self) -> None:
+        for name in ("dt_s", "max_time_s", "tolerance_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} must be > 0, got {v!r}")
+        if self.settle_s is not None and not self.settle_s >= 0:
+            raise InputError(f"settle_s must be >= 0, got {self.settle_s!r}")
+
+    @property
+    def settle_window_s(self) -> float:
+        return SETTLE_STEPS * self.dt_s if self.settle_s is None else self.settle_s
+
+
+# --------------------------------------------------------------------------- linear algebra
+def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array, float]:
+    """``x = J^+ e`` (pseudo-inverse, SVD) or the damped least squares with ``damping`` mu.
+
+    Returns ``(x, ratio)`` with ``ratio = sigma_min / sigma_max`` of J (``inf`` when damped:
+    not computed). ``x`` is NaN-free only when ``ratio >= rcond`` or ``damping > 0``.
+    """
+    m, n = J.shape
+    if damping > 0.0:
+        mu2 = damping * damping
+        if m >= n:
+            x: Array = np.linalg.solve(J.T @ J + mu2 * np.eye(n), J.T @ e)
+        else:
+            x = J.T @ np.linalg.solve(J @ J.T + mu2 * np.eye(m), e)
+        return x, math.inf
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    ratio = float(s[-1] / s[0]) if s[0] > 0 else 0.0
+    if ratio < rcond:
+        return np.full(n, np.nan), ratio
+    return Vt.T @ ((U.T @ e) / s), ratio
+
+
+def saturate_joint_velocity(qd: Array, qd_max: Array) -> Array:
+    """Scale ``qd`` so that no joint exceeds ``qd_max`` (direction kept)."""
+    ratio = float(np.max(np.abs(qd) / qd_max))
+    return qd / ratio if ratio > 1.0 else qd
+
+
+# --------------------------------------------------------------------------- the loop
+class _Stop(Exception):
+    def __init__(self, status: Status, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+def simulate(
+    world: World,
+    controller: Controller,
+    settings: RunSettings,
+    *,
+    measure: MeasureFn = measure_ideal,
+    rng: np.random.Generator | None = None,
+    controller_name: str | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> RunResult:
+    """Run ``controller`` on ``world`` until it converges or fails (module docstring).
+
+    Parameters
+    ----------
+    world:
+        True world and belief (:func:`vservo.sim.world.build_world`).
+    controller:
+        A :class:`~vservo.control.base.Controller`; ``reset`` is called here.
+    settings:
+        Loop settings.
+    measure:
+        The vision hook ``measure(world, T_base_cam, rng) -> Measurement``.
+    rng:
+        Random generator for the measurement noise; default ``default_rng(world.seed)``.
+    controller_name, options:
+        Recorded in the result (default: ``controller.name``, ``{}``).
+    """
+    rng = np.random.default_rng(world.seed) if rng is None else rng
+    belief = world.belief
+    robot = world.robot
+    arm = robot if isinstance(robot, SerialArm) else None
+    free = robot if isinstance(robot, FreeCamera) else None
+    dt = settings.dt_s
+    tol = settings.tolerance_px
+    settle = settings.settle_window_s
+    damping = settings.damping
+    rcond = settings.singular_rcond
+    goal_uv = world.goal_uv_px
+    names = belief.colors
+    # Twist transforms: believed (for control) and true (for the recorded camera twist).
+    cV_f_belief = twist_transform(invert(belief.T_flange_cam))
+    cV_f_true = twist_transform(invert(world.T_flange_cam))
+
+    q: Array | None = None if world.q_start is None else world.q_start.astype(float).copy()
+    T = world.T_base_cam_start.copy()
+    controller.reset(
+        ControlContext(
+            belief=belief, goal=world.goal, dt_s=dt, q_start=None if q is None else q.copy()
+        )
+    )
+
+    ts: list[float] = []
+    qs: list[Array] = []
+    qds: list[Array] = []
+    Ts: list[Array] = []
+    feats: list[Array] = []
+    errs: list[float] = []
+    twists: list[Array] = []
+
+    t = 0.0
+    updates = 0
+    first_below: float | None = None
+    steps_first = 0
+    e0: float | None = None
+    traj: TrajectoryCommand | None = None
+    traj_t0 = 0.0
+    traj_dur = 0.0
+    pending: Command | None = None
+    status = Status.TIMEOUT
+    message = ""
+    zero6 = np.zeros(6)
+    zero_n = None if arm is None else np.zeros(arm.dof)
+
+    def limit_check(q_new: Array, when: float) -> None:
+        assert arm is not None
+        below = q_new < arm.q_min - 1e-12
+        above = q_new > arm.q_max + 1e-12
+        if below.any() or above.any():
+            i = int(np.flatnonzero(below | above)[0])
+            side, lim = ("lower", arm.q_min[i]) if below[i] else ("upper", arm.q_max[i])
+            raise _Stop(
+                Status.JOINT_LIMIT,
+                f"joint {i + 1} ({arm.joint_names[i]}) would cross its {side} limit "
+                f"{math.degrees(lim):.2f} deg (reaching {math.degrees(q_new[i]):.2f} deg) "
+                f"at t = {when:.3f} s",
+            )
+
+    try:
+        while True:
+            m = measure(world, T, rng)
+            d = m.uv_true_px - goal_uv
+            err = float(math.sqrt(float(np.sum(d * d)))) if m.visible.all() else math.nan
+            ts.append(t)
+            Ts.append(T)
+            feats.append(m.uv_px)
+            errs.append(err)
+            if q is not None:
+                qs.append(q)
+            if not m.visible.all():
+                i = int(np.flatnonzero(~m.visible)[0])
+                if not m.Z_true_m[i] > 0:
+                    why = f"went behind the camera (depth {m.Z_true_m[i]:.3f} m)"
+                else:
+                    u, v = m.uv_true_px[i]
+                    why = (
+                        f"left the {world.camera.width_px}x{world.camera.height_px} image at "
+                        f"({u:.1f}, {v:.1f}) px"
+                    )
+                raise _Stop(
+                    Status.FEATURES_LOST, f"point {i + 1} ({names[i]}) {why} at t = {t:.3f} s"
+                )
+            if err < tol:
+                if first_below is None:
+                    first_below, steps_first = t, updates
+                if t - first_below >= settle - 1e-9:
+                    raise _Stop(Status.CONVERGED, "")
+            else:
+                first_below = None
+            if e0 is None:
+                e0 = max(err, tol)
+            if err > settings.diverge_factor * e0:
+                raise _Stop(
+                    Status.DIVERGED,
+                    f"pixel error {err:.1f} px grew above {settings.diverge_factor:g} times "
+                    f"the initial {e0:.1f} px at t = {t:.3f} s",
+                )
+            if t >= settings.max_time_s - 1e-9:
+                if first_below is not None:
+                    raise _Stop(Status.CONVERGED, "")
+                raise _Stop(
+                    Status.TIMEOUT,
+                    f"not converged after {t:.2f} s: pixel error {err:.2f} px "
+                    f"(tolerance {tol:g} px)",
+                )
+
+            if pending is not None:
+                cmd: Command | None = pending
+                pending = None
+            else:
+                uv_meas = m.uv_px
+                obs = Observation(
+                    t_s=t,
+                    uv_px=uv_meas,
+                    xy=normalize_pixels(belief.camera, uv_meas),
+                    Z_m=m.Z_m,
+                    q=None if q is None else q.copy(),
+                    pose_fn=lambda uv=uv_meas: estimate_T_cam_obj(belief, uv),  # type: ignore[misc]
+                )
+                try:
+                    cmd = controller.update(obs)
+                except VisionError as exc:
+                    raise _Stop(
+                        Status.FEATURES_LOST, f"vision failed at t = {t:.3f} s: {exc}"
+                    ) from None
+                if cmd is not None and cmd.delay_s > 0:
+                    pending = cmd
+                    # Stand still for the latency, then realise the command.
+                    twists.append(zero6)
+                    if zero_n is not None:
+                        qds.append(zero_n)
+                    t += cmd.delay_s
+                    continue
+
+            h = dt
+            twist = zero6
+            qd = zero_n
+            if isinstance(cmd, TrajectoryCommand):
+                if arm is None:
+                    raise InputError("a trajectory command needs an arm, not a free camera")
+                traj, traj_t0, traj_dur = cmd, t, cmd.resolved_duration_s()
+            elif cmd is not None:
+                traj = None
+
+            if (traj is not None and cmd is None) or isinstance(cmd, TrajectoryCommand):
+                assert traj is not None and q is not None and arm is not None
+                remaining = traj_t0 + traj_dur - t
+                if remaining > 1e-12:
+                    h = min(dt, remaining)
+                    q_new, _ = traj.at(t + h - traj_t0)
+                    limit_check(q_new, t + h)
+                    qd = (q_new - q) / h
+                    twist = cV_f_true @ (arm.jacobian(q, frame="flange") @ qd)
+                    q = q_new
+                else:
+                    traj = None
+            elif isinstance(cmd, TaskCommand | TwistCommand):
+                if isinstance(cmd, TaskCommand):
+                    L, e, gain = cmd.interaction, cmd.error, cmd.gain
+                else:
+                    L, e, gain = None, cmd.twist_cam, -1.0
+                if free is not None:
+                    if L is None:
+                        v = e.copy()
+                    else:
+                        x, ratio = solve_task(L, e, damping, rcond)
+                        if not np.isfinite(x).all():
+                            raise _Stop(
+                                Status.SINGULAR,
+                                f"interaction matrix ({L.shape[0]}x6) lost rank at t = {t:.3f} s "
+                                f"(sigma_min / sigma_max = {ratio:.2e})",
+                            )
+                        v = -gain * x
+                    if isinstance(cmd, TaskCommand) and cmd.feedforward is not None:
+                        v = v + cmd.feedforward
+                    twist = free.saturate(v)
+                    T = T @ se3_exp(twist * h)
+                else:
+                    assert arm is not None and q is not None
+                    J_cam = cV_f_belief @ arm.jacobian(q, frame="flange")
+                    if L is None:
+                        J, rhs = J_cam, e
+                        gain = -1.0
+                    else:
+                        J, rhs = L @ J_cam, e
+                    x, ratio = solve_task(J, rhs, damping, rcond)
+                    if not np.isfinite(x).all():
+                        raise _Stop(
+                            Status.SINGULAR,
+                            f"task Jacobian J = L cV_f fJ ({J.shape[0]}x{J.shape[1]}) lost rank "
+                            f"at t = {t:.3f} s, q = {np.round(np.degrees(q), 2).tolist()} deg "
+                            f"(sigma_min / sigma_max = {ratio:.2e}); set damping > 0",
+                        )
+                    qd = -gain * x
+                    if isinstance(cmd, TaskCommand) and cmd.feedforward is not None:
+                        qd = qd + solve_task(J_cam, cmd.feedforward, max(damping, 1e-9), rcond)[0]
+                    qd = saturate_joint_velocity(qd, arm.qd_max)
+                    q_new = q + qd * h
+                    limit_check(q_new, t + h)
+                    twist = cV_f_true @ (arm.jacobian(q, frame="flange") @ qd)
+                    q = q_new
+            elif isinstance(cmd, JointVelocityCommand):
+                if arm is None or q is None:
+                    raise InputError("a joint-velocity command needs an arm, not a free camera")
+                qd = saturate_joint_velocity(np.asarray(cmd.qd, dtype=float), arm.qd_max)
+                q_new = q + qd * h
+                limit_check(q_new, t + h)
+                twist = cV_f_true @ (arm.jacobian(q, frame="flange") @ qd)
+                q = q_new
+            if not (np.isfinite(twist).all() and (qd is None or np.isfinite(qd).all())):
+                raise _Stop(Status.DIVERGED, f"non-finite command at t = {t:.3f} s")
+            if arm is not None and q is not None:
+                T = world.T_base_cam(q)
+            twists.append(twist)
+            if qd is not None:
+                qds.append(qd)
+            t += h
+            updates += 1
+    except _Stop as stop:
+        status, message = stop.status, stop.message
+
+    # The last sample has no velocity applied after it.
+    twists.append(zero6)
+    if zero_n is not None:
+        qds.append(zero_n)
+    if status is Status.CONVERGED:
+        assert first_below is not None
+        conv_t: float | None = first_below
+        steps = steps_first
+        message = (
+            f"converged at t = {first_below:.3f} s after {steps} control updates "
+            f"(pixel error {errs[-1]:.3f} px < {tol:g} px)"
+        )
+    else:
+        conv_t = None
+        steps = updates
+    return RunResult(
+        scenario=world.name,
+        controller=str(controller_name or getattr(controller, "name", type(controller).__name__)),
+        status=status,
+        message=message,
+        convergence_time_s=conv_t,
+        steps=steps,
+        tolerance_px=tol,
+        dt_s=dt,
+        t_s=np.array(ts),
+        q=np.array(qs) if qs else None,
+        qd=np.array(qds) if qds else None,
+        T_base_cam=np.array(Ts),
+        features_px=np.array(feats),
+        error_px=np.array(errs),
+        twist_cam=np.array(twists),
+        goal_uv_px=goal_uv,
+        T_base_cam_goal=world.T_base_cam_goal,
+        T_base_object=world.T_base_object,
+        points_obj_m=world.points_obj_m,
+        q_goal=world.q_goal,
+        q_min=None if arm is None else arm.q_min,
+        q_max=None if arm is None else arm.q_max,
+        image_size_px=(world.camera.width_px, world.camera.height_px),
+        options=dict(options or {}),
+        extra=dict(controller.extra()),
+    )
+
+
+def settings_from_scenario(scenario: Scenario, options: ServoOptions) -> RunSettings:
+    """Loop settings from ``[sim]`` and the controller options (damping)."""
+    s = scenario.sim
+    return RunSettings(
+        dt_s=s.dt_s,
+        max_time_s=s.max_time_s,
+        tolerance_px=s.tolerance_px,
+        damping=options.damping,
+    )
+
+
+def scenario_options(
+    scenario: Scenario, overrides: Mapping[str, Any] | None = None
+) -> ServoOptions:
+    """The scenario's ``[controller]`` options with non-None ``overrides`` on top."""
+    opts = ServoOptions.from_mapping(scenario.controller)
+    return opts.updated(overrides) if overrides else opts
+
+
+def simulate_scenario(
+    scenario: Scenario,
+    controller: str,
+    options: ServoOptions | None = None,
+    *,
+    settings: RunSettings | None = None,
+    measure: MeasureFn | None = None,
+    rng: np.random.Generator | None = None,
+) -> RunResult:
+    """Build the world of ``scenario`` and run the registered ``controller`` on it."""
+    opts = scenario_options(scenario) if options is None else options
+    world = build_world(scenario)
+    ctrl = make_controller(controller, opts)
+    return simulate(
+        world,
+        ctrl,
+        settings or settings_from_scenario(scenario, opts),
+        measure=measure or get_measure(scenario.sim.vision),
+        rng=rng,
+        controller_name=controller,
+        options=opts.as_dict(),
+    )

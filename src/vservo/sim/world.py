@@ -1,0 +1,231 @@
+"""The simulated world (what is true) and the belief (what controllers are told).
+
+A scenario describes the believed model; its ``[errors]`` table says how the world differs
+(:class:`vservo.scenario.ModelErrors`). :func:`build_world` builds both, in one place:
+
+=======================  ==============================================  ======================
+quantity                 true (:class:`World`, makes the measurements)   believed (:class:`Belief`)
+=======================  ==============================================  ======================
+intrinsics fx, fy        believed * ``intrinsics_scale``                 ``[camera]``
+principal point cx, cy   believed + ``principal_point_offset_px``        ``[camera]``
+distortion               ``distortion_true`` (else the believed one)     ``[camera] distortion``
+hand-eye T_flange_cam    believed @ ``flange_to_camera_error``           ``[camera]``
+object pose, points      ``[target]``                                    never given directly
+robot kinematics         the robot model                                 the same model
+=======================  ==============================================  ======================
+
+The goal is the scenario's goal configuration (``q_goal`` for arms, the goal camera pose for
+the free camera): the **desired features** are what the *true* camera sees there
+(:attr:`World.goal_uv_px`), as when the desired image is taken by showing the robot the goal
+(teaching by showing). Pose-based controllers get ``T_camd_obj`` estimated from that image
+with the *believed* camera (PnP, :func:`estimate_T_cam_obj`), and the believed depth at the
+goal is the estimated one plus ``object_depth_error_m``.
+
+For the free camera the world frame plays the role of the base and there is no hand-eye
+transform (``T_flange_cam = I``, the hand-eye error is ignored).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vservo.camera import Camera, normalize_pixels, project_points
+from vservo.control.base import Goal
+from vservo.errors import VisionError
+from vservo.geometry import invert
+from vservo.robots import FreeCamera, Robot, SerialArm
+from vservo.scenario import Scenario
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Belief:
+    """The model controllers use. Immutable.
+
+    Attributes
+    ----------
+    robot:
+        The arm (or free camera) model.
+    camera:
+        Believed intrinsics and distortion.
+    T_flange_cam:
+        (4, 4) believed hand-eye transform (identity for the free camera).
+    points_obj_m:
+        (N, 3) the target's points in the object frame (m).
+    colors:
+        N colour names of the points (for messages).
+    """
+
+    robot: Robot
+    camera: Camera
+    T_flange_cam: Array
+    points_obj_m: Array
+    colors: tuple[str, ...]
+
+    @property
+    def is_arm(self) -> bool:
+        return isinstance(self.robot, SerialArm)
+
+    def T_base_cam(self, q: Array) -> Array:
+        """Believed camera pose (4, 4) at joint angles ``q`` (rad): ``fk(q) @ T_flange_cam``."""
+        assert isinstance(self.robot, SerialArm)
+        return self.robot.fk(q) @ self.T_flange_cam
+
+
+@dataclass(frozen=True)
+class World:
+    """The true world of one simulated run, with the belief. Immutable.
+
+    Attributes
+    ----------
+    name:
+        Scenario name.
+    robot:
+        The robot model (the same in world and belief).
+    camera:
+        True intrinsics and distortion (used to make measurements).
+    T_flange_cam:
+        (4, 4) true hand-eye transform.
+    T_base_object:
+        (4, 4) true object pose in the base (world) frame.
+    points_obj_m:
+        (N, 3) target points, object frame (m).
+    belief:
+        What controllers are told.
+    goal:
+        Desired features and pose as controllers get them.
+    goal_uv_px:
+        (N, 2) desired pixels, true camera at the goal (same array as ``goal.uv_px``).
+    T_base_cam_start, T_base_cam_goal:
+        (4, 4) true camera poses at the start and at the goal.
+    q_start, q_goal:
+        (n,) joint angles (rad) for arms, None for the free camera.
+    pixel_noise_px, depth_noise_m:
+        Standard deviations of the measurement noise (px, m).
+    seed:
+        Seed of the run's random generator.
+    """
+
+    name: str
+    robot: Robot
+    camera: Camera
+    T_flange_cam: Array
+    T_base_object: Array
+    points_obj_m: Array
+    belief: Belief
+    goal: Goal
+    goal_uv_px: Array
+    T_base_cam_start: Array
+    T_base_cam_goal: Array
+    q_start: Array | None
+    q_goal: Array | None
+    pixel_noise_px: float
+    depth_noise_m: float
+    seed: int
+
+    @property
+    def is_arm(self) -> bool:
+        return isinstance(self.robot, SerialArm)
+
+    def T_base_cam(self, q: Array) -> Array:
+        """True camera pose (4, 4) at joint angles ``q`` (rad)."""
+        assert isinstance(self.robot, SerialArm)
+        return self.robot.fk(q) @ self.T_flange_cam
+
+    def project(self, T_base_cam: Array) -> tuple[Array, NDArray[np.bool_], Array]:
+        """Noise-free projection with the true camera: ``(uv (N, 2) px, visible (N,), Z (N,) m)``."""
+        return project_points(
+            self.camera, invert(T_base_cam) @ self.T_base_object, self.points_obj_m
+        )
+
+
+def true_camera(believed: Camera, scenario: Scenario) -> Camera:
+    """The true intrinsics given the believed ones and ``scenario.errors``."""
+    e = scenario.errors
+    dist = believed.distortion if e.distortion_true is None else e.distortion_true
+    return believed.with_intrinsics(
+        fx=believed.fx * e.intrinsics_scale,
+        fy=believed.fy * e.intrinsics_scale,
+        cx=believed.cx + float(e.principal_point_offset_px[0]),
+        cy=believed.cy + float(e.principal_point_offset_px[1]),
+        distortion=dist,  # type: ignore[arg-type]
+    )
+
+
+def estimate_T_cam_obj(belief: Belief, uv_px: Array) -> Array:
+    """``T_cam_obj`` (4, 4) from pixels (N, 2) with the believed camera (PnP, Appendix F).
+
+    Uses :func:`vservo.vision.pose.estimate_pose` (OpenCV IPPE + Levenberg-Marquardt).
+    Raises :class:`~vservo.errors.VisionError` when the pose cannot be estimated.
+    """
+    from vservo.vision.pose import estimate_pose
+
+    return estimate_pose(belief.camera, uv_px, belief.points_obj_m).T_cam_obj
+
+
+def build_world(scenario: Scenario) -> World:
+    """The true world and the belief of ``scenario`` (see the module docstring)."""
+    e = scenario.errors
+    believed_cam = scenario.camera
+    cam = true_camera(believed_cam, scenario)
+    robot = scenario.robot
+    if isinstance(robot, FreeCamera):
+        T_fc_belief = np.eye(4)
+        T_fc_true = np.eye(4)
+        T_start = scenario.T_base_cam_start
+        T_goal = scenario.T_base_cam_goal
+    else:
+        T_fc_belief = scenario.T_flange_cam
+        T_fc_true = scenario.T_flange_cam @ e.T_flange_cam_error
+        assert scenario.q_start is not None and scenario.q_goal is not None
+        T_start = robot.fk(scenario.q_start) @ T_fc_true
+        T_goal = robot.fk(scenario.q_goal) @ T_fc_true
+    belief = Belief(
+        robot=robot,
+        camera=believed_cam,
+        T_flange_cam=T_fc_belief,
+        points_obj_m=scenario.target.points_m,
+        colors=scenario.target.colors,
+    )
+    uv_goal, visible, _ = project_points(
+        cam, invert(T_goal) @ scenario.T_base_object, scenario.target.points_m
+    )
+    if not np.all(visible):
+        i = int(np.flatnonzero(~visible)[0])
+        raise VisionError(
+            f"scenario {scenario.name}: point {i + 1} ({scenario.target.colors[i]}) is not "
+            "visible to the true camera at the goal, so there is no desired image"
+        )
+    T_camd_obj = estimate_T_cam_obj(belief, uv_goal)
+    Z_goal = (scenario.target.points_m @ T_camd_obj[:3, :3].T + T_camd_obj[:3, 3])[:, 2]
+    Z_goal = Z_goal + e.object_depth_error_m
+    goal = Goal(
+        uv_px=uv_goal,
+        xy=normalize_pixels(believed_cam, uv_goal),
+        Z_m=Z_goal,
+        T_camd_obj=T_camd_obj,
+    )
+    noise = e.pixel_noise_px if e.pixel_noise_px is not None else scenario.sim.pixel_noise_px
+    seed = e.seed if e.seed is not None else scenario.sim.seed
+    return World(
+        name=scenario.name,
+        robot=robot,
+        camera=cam,
+        T_flange_cam=T_fc_true,
+        T_base_object=scenario.T_base_object,
+        points_obj_m=scenario.target.points_m,
+        belief=belief,
+        goal=goal,
+        goal_uv_px=uv_goal,
+        T_base_cam_start=T_start,
+        T_base_cam_goal=T_goal,
+        q_start=scenario.q_start,
+        q_goal=scenario.q_goal,
+        pixel_noise_px=float(noise),
+        depth_noise_m=float(scenario.sim.depth_noise_m),
+        seed=int(seed),
+    )
