@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -105,6 +106,11 @@ class SerialArm:
         if self.ik_solver not in ("rvm1", "numeric"):
             raise InputError(f"robot {self.name}: unknown ik solver {self.ik_solver!r}")
 
+    @cached_property
+    def _dh_rows(self) -> tuple[tuple[float, float, float, float], ...]:
+        """The DH table as Python floats (faster than numpy rows in the FK loop)."""
+        return tuple((float(a), float(al), float(d), float(o)) for a, al, d, o in self.dh)
+
     # ------------------------------------------------------------------ basic facts
     @property
     def dof(self) -> int:
@@ -147,19 +153,17 @@ class SerialArm:
         """Poses of every DH frame: (n + 1, 4, 4), ``[0]`` the base, ``[n]`` the flange."""
         qa = np.asarray(q, dtype=float)
         out = np.empty((self.dof + 1, 4, 4))
-        T = np.eye(4)
-        out[0] = T
-        for i, (a, alpha, d, offset) in enumerate(self.dh):
-            T = T @ dh_transform(qa[i] + offset, d, a, alpha)
-            out[i + 1] = T
+        out[0] = np.eye(4)
+        for i, (a, alpha, d, offset) in enumerate(self._dh_rows):
+            np.matmul(out[i], dh_transform(float(qa[i]) + offset, d, a, alpha), out=out[i + 1])
         return out
 
     def fk(self, q: ArrayLike) -> Array:
         """``T_base_flange`` (4, 4) at joint angles ``q`` (n,) in radians."""
         qa = np.asarray(q, dtype=float)
         T = np.eye(4)
-        for i, (a, alpha, d, offset) in enumerate(self.dh):
-            T = T @ dh_transform(qa[i] + offset, d, a, alpha)
+        for i, (a, alpha, d, offset) in enumerate(self._dh_rows):
+            T = T @ dh_transform(float(qa[i]) + offset, d, a, alpha)
         return T
 
     def jacobian(self, q: ArrayLike, frame: str = "base") -> Array:
@@ -169,12 +173,13 @@ class SerialArm:
         ``frame="flange"``: expressed in the flange frame (``J_flange = diag(R, R)^T J_base``).
         """
         Ts = self.fk_all(q)
-        p_e = Ts[-1, :3, 3]
+        z = Ts[:-1, :3, 2]  # (n, 3) joint axes
+        d = Ts[-1, :3, 3] - Ts[:-1, :3, 3]  # (n, 3) joint origin to flange
         J = np.empty((6, self.dof))
-        for i in range(self.dof):
-            z = Ts[i, :3, 2]
-            J[:3, i] = np.cross(z, p_e - Ts[i, :3, 3])
-            J[3:, i] = z
+        J[0] = z[:, 1] * d[:, 2] - z[:, 2] * d[:, 1]
+        J[1] = z[:, 2] * d[:, 0] - z[:, 0] * d[:, 2]
+        J[2] = z[:, 0] * d[:, 1] - z[:, 1] * d[:, 0]
+        J[3:] = z.T
         if frame == "base":
             return J
         if frame == "flange":
