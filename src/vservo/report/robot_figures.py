@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -34,7 +34,9 @@ CELL_M = 0.004
 _LIMIT_STYLE: dict[str, Any] = {"color": "tab:red", "linestyle": "--", "linewidth": 0.9}
 
 
-def _figure(width_in: float, height_in: float, *, layout: str | None = "constrained") -> Any:
+def _figure(
+    width_in: float, height_in: float, *, layout: Literal["constrained"] | None = "constrained"
+) -> Any:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -106,8 +108,8 @@ def workspace_figure(
             linewidth=0.8,
         )
     )
-    for z in (fr.z_min_m, fr.z_max_m):
-        ax_s.axhline(z, color="tab:blue", linestyle=":", linewidth=0.8)
+    for z_lim in (fr.z_min_m, fr.z_max_m):
+        ax_s.axhline(z_lim, color="tab:blue", linestyle=":", linewidth=0.8)
     ax_s.axvline(0.0, color="0.3", linewidth=0.8)
     ax_s.axhline(0.0, color="0.5", linewidth=1.5)
     r, z = _arm_plane(arm, qa)
