@@ -6,8 +6,12 @@ desired one, ``T_camd_obj``, the displacement of the camera is
 ``e = (c*t_c, r(c*R_c))`` (6,), zero at the goal, with the rotation ``r`` as
 
 * ``rotation = "thetau"``: ``theta u`` of ``c*R_c``, with ``d(theta u)/dt = L_thetau omega``
-  and ``L_thetau = I - (theta / 2) [u]x + (1 - sinc(theta) / sinc^2(theta / 2)) [u]x^2``
-  (Malis 1998; ViSP's ``vpFeatureThetaU::cdRc``);
+  and ``L_thetau = I + (theta / 2) [u]x + (1 - sinc(theta) / sinc^2(theta / 2)) [u]x^2``
+  (Malis 1998; ViSP's ``vpFeatureThetaU::cdRc``; Chaumette & Hutchinson 2006 print the
+  ``[u]x`` term with a minus sign for their convention; with ``omega`` in the current camera
+  frame and ``c*R_c`` evolving as ``R [omega]x`` the sign is +, as the finite-difference test
+  shows). ``L_thetau^-1 theta u = theta u`` either way, so on a free camera
+  ``omega = -lambda theta u``;
 * ``rotation = "rpy"``: the roll-pitch-yaw angles ``phi`` of ``c*R_c`` (``R = Rz Ry Rx``, the
   thesis's Euler angles) with ``d(phi)/dt = E(phi)^-1 c*R_c omega`` where
   ``E = [[cy cp, -sy, 0], [sy cp, cy, 0], [-sp, 0, 1]]`` maps ``(dr, dp, dy)`` to the angular
@@ -48,7 +52,7 @@ def interaction_thetau(thetau: Array) -> Array:
     if theta < 1e-12:
         return np.eye(3)
     U = skew(thetau / theta)
-    return np.eye(3) - 0.5 * theta * U + (1.0 - sinc(theta) / sinc(0.5 * theta) ** 2) * (U @ U)
+    return np.eye(3) + 0.5 * theta * U + (1.0 - sinc(theta) / sinc(0.5 * theta) ** 2) * (U @ U)
 
 
 def interaction_rpy(rpy: Array, R: Array) -> Array:

@@ -128,9 +128,9 @@ def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array,
     if damping > 0.0:
         mu2 = damping * damping
         if m >= n:
-            x: Array = np.linalg.solve(J.T @ J + mu2 * np.eye(n), J.T @ e)
+            x: Array = np.asarray(np.linalg.solve(J.T @ J + mu2 * np.eye(n), J.T @ e), dtype=float)
         else:
-            x = J.T @ np.linalg.solve(J @ J.T + mu2 * np.eye(m), e)
+            x = np.asarray(J.T @ np.linalg.solve(J @ J.T + mu2 * np.eye(m), e), dtype=float)
         return x, math.inf
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     ratio = float(s[-1] / s[0]) if s[0] > 0 else 0.0
@@ -223,6 +223,7 @@ def simulate(
     pending: Command | None = None
     status = Status.TIMEOUT
     message = ""
+    last_pose: list[Array | None] = [None]
     zero6 = np.zeros(6)
     zero_n = None if arm is None else np.zeros(arm.dof)
 
@@ -293,13 +294,20 @@ def simulate(
                 pending = None
             else:
                 uv_meas = m.uv_px
+
+                def pose_fn(uv: Array = uv_meas) -> Array:
+                    # Warm-started from the last estimate (the first from the goal's).
+                    T_est = estimate_T_cam_obj(belief, uv, last_pose[0])
+                    last_pose[0] = T_est
+                    return T_est
+
                 obs = Observation(
                     t_s=t,
                     uv_px=uv_meas,
                     xy=normalize_pixels(belief.camera, uv_meas),
                     Z_m=m.Z_m,
                     q=None if q is None else q.copy(),
-                    pose_fn=lambda uv=uv_meas: estimate_T_cam_obj(belief, uv),  # type: ignore[misc]
+                    pose_fn=pose_fn,
                 )
                 try:
                     cmd = controller.update(obs)
@@ -313,7 +321,7 @@ def simulate(
                     twists.append(zero6)
                     if zero_n is not None:
                         qds.append(zero_n)
-                    t += cmd.delay_s
+                    t = round(t + cmd.delay_s, 12)
                     continue
 
             h = dt
@@ -398,7 +406,7 @@ def simulate(
             twists.append(twist)
             if qd is not None:
                 qds.append(qd)
-            t += h
+            t = round(t + h, 12)
             updates += 1
     except _Stop as stop:
         status, message = stop.status, stop.message
@@ -447,13 +455,25 @@ def simulate(
     )
 
 
+def settle_window_for(options: ServoOptions, dt_s: float) -> float:
+    """The settle window (s) of a run: one time constant of the law, at least 10 periods.
+
+    ``max(SETTLE_STEPS * dt_s, 1 / lambda)`` with ``lambda`` the gain near convergence
+    (``gain``, or ``lambda0`` of an adaptive gain): the error keeps decaying by ``1 / e``
+    after the first crossing, so the final pose reflects the law, not the moment it crossed.
+    """
+    lam = options.gain if options.adaptive_gain is None else options.adaptive_gain[0]
+    return max(SETTLE_STEPS * dt_s, 1.0 / lam)
+
+
 def settings_from_scenario(scenario: Scenario, options: ServoOptions) -> RunSettings:
-    """Loop settings from ``[sim]`` and the controller options (damping)."""
+    """Loop settings from ``[sim]`` and the controller options (damping, settle window)."""
     s = scenario.sim
     return RunSettings(
         dt_s=s.dt_s,
         max_time_s=s.max_time_s,
         tolerance_px=s.tolerance_px,
+        settle_s=settle_window_for(options, s.dt_s),
         damping=options.damping,
     )
 

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from vservo.camera import Camera, normalize_pixels, project_points
 from vservo.control.base import Goal
 from vservo.errors import VisionError
-from vservo.geometry import invert
+from vservo.geometry import invert, se3_exp
 from vservo.robots import FreeCamera, Robot, SerialArm
 from vservo.scenario import Scenario
 
@@ -156,12 +156,52 @@ def true_camera(believed: Camera, scenario: Scenario) -> Camera:
     )
 
 
-def estimate_T_cam_obj(belief: Belief, uv_px: Array) -> Array:
+#: Gauss-Newton iterations and step tolerance of :func:`refine_T_cam_obj`.
+REFINE_ITERATIONS = 30
+REFINE_TOL = 1e-12
+
+
+def refine_T_cam_obj(belief: Belief, uv_px: Array, T_init: Array) -> Array | None:
+    """Refine a pose ``T_cam_obj`` (4, 4) to fit pixels (N, 2) with the believed camera.
+
+    Gauss-Newton on the normalised reprojection error (virtual visual servoing, Marchand &
+    Chaumette 2002): the virtual camera moves by ``v = -L^+ (x(T) - x_meas)`` until the step
+    is below :data:`REFINE_TOL`. Started from the previous estimate, it converges in a few
+    iterations. Returns None when it does not converge (the caller falls back to PnP).
+    """
+    from vservo.camera import interaction_matrix
+
+    xy_meas = normalize_pixels(belief.camera, uv_px)
+    P = belief.points_obj_m
+    T = T_init.copy()
+    for _ in range(REFINE_ITERATIONS):
+        Pc = P @ T[:3, :3].T + T[:3, 3]
+        Z = Pc[:, 2]
+        if not np.all(Z > 0):
+            return None
+        xy = Pc[:, :2] / Z[:, None]
+        L = interaction_matrix(xy, Z)
+        v = -np.linalg.lstsq(L, (xy - xy_meas).reshape(-1), rcond=None)[0]
+        if not np.all(np.isfinite(v)):
+            return None
+        T = invert(se3_exp(v)) @ T
+        if float(np.max(np.abs(v))) < REFINE_TOL:
+            return T
+    return T if float(np.max(np.abs(v))) < 1e-8 else None
+
+
+def estimate_T_cam_obj(belief: Belief, uv_px: Array, T_init: Array | None = None) -> Array:
     """``T_cam_obj`` (4, 4) from pixels (N, 2) with the believed camera (PnP, Appendix F).
 
-    Uses :func:`vservo.vision.pose.estimate_pose` (OpenCV IPPE + Levenberg-Marquardt).
+    With ``T_init`` (the previous estimate, as in a servo loop) the pose is refined from it
+    (:func:`refine_T_cam_obj`); otherwise, or if that fails,
+    :func:`vservo.vision.pose.estimate_pose` (OpenCV IPPE + Levenberg-Marquardt) solves it.
     Raises :class:`~vservo.errors.VisionError` when the pose cannot be estimated.
     """
+    if T_init is not None:
+        T = refine_T_cam_obj(belief, uv_px, T_init)
+        if T is not None:
+            return T
     from vservo.vision.pose import estimate_pose
 
     return estimate_pose(belief.camera, uv_px, belief.points_obj_m).T_cam_obj
