@@ -117,3 +117,21 @@ def test_shape_mismatch_and_nan() -> None:
     uv = np.array([[300.0, 240], [310, 250], [np.nan, 240], [330, 260]])
     with pytest.raises(VisionError, match="finite"):
         estimate_pose(Camera(), uv, PLATE)
+
+
+def test_pose_from_rendered_image() -> None:
+    from vservo.scenario import load_scenario
+    from vservo.vision.pose import pose_from_image
+    from vservo.vision.render import RenderOptions, render_target
+
+    sc = load_scenario("thesis-pose1")
+    rng = np.random.default_rng(7)
+    camera = DISTORTED
+    T = pose_from_xyz_rpy([0.01, -0.01, 0.2], np.radians([15.0, -10.0, 40.0]))
+    img = render_target(camera, T, sc.target, options=RenderOptions(noise_sigma=3.0), rng=rng)
+    det, est = pose_from_image(img, camera, sc.target)
+    assert set(det.circles) == set(sc.target.colors)
+    trans, rot = pose_error(est.T_cam_obj, T)
+    assert trans < 0.002
+    assert math.degrees(rot) < 1.0
+    assert est.reprojection_error_px < 0.3

@@ -20,15 +20,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__all__ = ["PoseEstimate", "estimate_pose"]
+__all__ = ["PoseEstimate", "estimate_pose", "pose_from_image"]
 
 if TYPE_CHECKING:
-    from vservo.vision.pose import PoseEstimate, estimate_pose
+    from vservo.vision.pose import PoseEstimate, estimate_pose, pose_from_image
 
 
 def __getattr__(name: str) -> Any:
     # Lazy: `import vservo.vision` must not load OpenCV.
-    if name in ("PoseEstimate", "estimate_pose"):
+    if name in ("PoseEstimate", "estimate_pose", "pose_from_image"):
         from vservo.vision import pose
 
         return getattr(pose, name)

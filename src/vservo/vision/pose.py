@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,6 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vservo.camera import Camera
 from vservo.errors import VisionError
+from vservo.vision.detect import Detections, DetectOptions, detect_circles
 
 Array = NDArray[np.float64]
 
@@ -223,3 +225,40 @@ def estimate_pose(
 def _angle_deg(T_a: Array, T_b: Array) -> float:
     R_rel = T_a[:3, :3].T @ T_b[:3, :3]
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R_rel)) - 1.0) / 2.0))))
+
+
+def pose_from_image(
+    image: ArrayLike,
+    camera: Camera,
+    target: Any,
+    *,
+    detect_options: DetectOptions | None = None,
+) -> tuple[Detections, PoseEstimate]:
+    """Detect the target's circles in ``image`` and estimate ``T_cam_obj`` from their centres.
+
+    Parameters
+    ----------
+    image:
+        (H, W, 3) uint8 BGR image.
+    camera:
+        The camera that took it (intrinsics, distortion); the detected centres are distorted
+        pixels and OpenCV undistorts them.
+    target:
+        A :class:`vservo.scenario.Target`: ``points_m`` (N, 3) and their ``colors``.
+    detect_options:
+        Options of :func:`vservo.vision.detect.detect_circles`.
+
+    Returns
+    -------
+    (Detections, PoseEstimate)
+
+    Raises
+    ------
+    DetectionError
+        A circle missing, ambiguous, cut or occluded (the message names it).
+    VisionError
+        The pose cannot be estimated from the centres.
+    """
+    detections = detect_circles(image, tuple(target.colors), options=detect_options)
+    uv = detections.uv(tuple(target.colors))
+    return detections, estimate_pose(camera, uv, target.points_m)
