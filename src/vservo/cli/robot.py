@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from vservo.cli import robot_tools
 from vservo.cli.common import add_json_option, float_list, write_json
 from vservo.errors import InputError
 from vservo.geometry import pose_from_xyz_rpy, xyz_rpy_from_pose
@@ -47,6 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ik.add_argument("--q-near-deg", help="pick the solution nearest these joint angles (deg)")
     add_json_option(ik)
     ik.set_defaults(handler=cmd_ik)
+    robot_tools.register(rsub)
 
 
 def _arm(robot: Robot, what: str) -> SerialArm:

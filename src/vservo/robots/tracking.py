@@ -957,20 +957,18 @@ def track_resolved_rate(
         R_d, dropped = Rd[k]
         Jt, e, T = _task(arm, q, R_d, path.p_base[k])
         Jp, smin = _dls(Jt, dls_eps, dls_lambda_max)
+        if dropped > max_dropped_rotation_rad:
+            run.add(k, q, np.zeros(arm.dof), R_d, dropped, smin)
+            run.set_stop(
+                TrackStatus.ORIENTATION, k, _orientation_why(arm, dropped, max_dropped_rotation_rad)
+            )
+            break
         if k + 1 < N:
             dt = float(path.t_s[k + 1] - path.t_s[k])
             v_d = (path.p_base[k + 1] - path.p_base[k]) / dt
             w_d = R_to_thetau(Rd[k + 1][0] @ R_d.T) / dt
             qd = Jp @ (_task_velocity(arm, T, v_d, w_d) + gain_1_s * e)
         run.add(k, q, qd if k + 1 < N else np.zeros(arm.dof), R_d, dropped, smin)
-        if dropped > max_dropped_rotation_rad:
-            run.set_stop(
-                TrackStatus.ORIENTATION,
-                k,
-                f"the path asks for an orientation a {arm.dof}-DOF arm cannot give: the approach "
-                f"is {math.degrees(dropped):.2f} deg out of the arm plane (allowed "
-                f"{math.degrees(max_dropped_rotation_rad):.2f} deg)",
-            )
         why = _joint_outside(arm, q)
         if why:
             run.set_stop(TrackStatus.JOINT_LIMIT, k, why)
@@ -990,6 +988,15 @@ def track_resolved_rate(
         if k + 1 < N:
             q = q + (path.t_s[k + 1] - path.t_s[k]) * qd
     return run.result()
+
+
+def _orientation_why(arm: SerialArm, dropped: float, allowed: float) -> str:
+    return (
+        f"the path asks for an orientation a {arm.dof}-DOF arm cannot give: the approach is "
+        f"{math.degrees(dropped):.2f} deg out of the arm plane (allowed "
+        f"{math.degrees(allowed):.2f} deg; the approach must lie in the vertical plane through "
+        "the waist axis)"
+    )
 
 
 def _unwrap_near(arm: SerialArm, q: Array, q_prev: Array) -> Array:
@@ -1071,11 +1078,7 @@ def track_ik(
         run.add(k, q, qd, R_d, dropped, smin)
         if dropped > max_dropped_rotation_rad:
             run.set_stop(
-                TrackStatus.ORIENTATION,
-                k,
-                f"the path asks for an orientation a {arm.dof}-DOF arm cannot give: the approach "
-                f"is {math.degrees(dropped):.2f} deg out of the arm plane (allowed "
-                f"{math.degrees(max_dropped_rotation_rad):.2f} deg)",
+                TrackStatus.ORIENTATION, k, _orientation_why(arm, dropped, max_dropped_rotation_rad)
             )
         if run.stop is not None:
             break
