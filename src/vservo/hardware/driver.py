@@ -345,6 +345,17 @@ class MovemasterDriver:
     def close(self) -> None:
         """Close the port (safe to call twice)."""
         if self._ser is not None:
+            sock = getattr(self._ser, "_socket", None)
+            if sock is not None:
+                # pyserial's socket:// close() sleeps 0.3 s "for quick reconnects"; the
+                # emulator and TCP bridges do not need it, so close the socket here first.
+                try:
+                    sock.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+                sock.close()
+                self._ser._socket = None
+                self._ser.is_open = False
             try:
                 self._ser.close()
             except (serial.SerialException, OSError):  # pragma: no cover - closing a dead port
@@ -674,8 +685,11 @@ class MovemasterDriver:
     ) -> ExecutionPlan:
         """The checked command plan from the tracked state to ``q_goal_rad`` (nothing sent).
 
-        Raises SafetyError when the joint state is unknown or the move is not safe.
+        Raises SafetyError when the joint state is unknown or the move is not safe, and
+        RobotError when the driver is faulted.
         """
+        if self._state == DriverState.FAULTED:
+            self._require_open("MJ")
         if self._state != DriverState.READY or self._tenths is None:
             raise SafetyError(
                 f"joint state is {self._state.value}: home() (NT, OG) or assume_joints() before "
@@ -729,6 +743,8 @@ class MovemasterDriver:
 
     def execute(self, plan: ExecutionPlan) -> MoveReport:
         """Send an :class:`ExecutionPlan`'s commands, checked, and confirm the result with ``WH``."""
+        if self._state == DriverState.FAULTED:
+            self._require_open(plan.commands[0])
         if self._state != DriverState.READY or self._tenths != plan.start_tenths:
             raise SafetyError(
                 f"the plan starts at {plan.start_tenths} (0.1 deg) but the tracked state is "
