@@ -21,6 +21,7 @@ from vservo.errors import EXIT_BAD_INPUT, VservoError
 COMMAND_MODULES: tuple[str, ...] = (
     "vservo.cli.robot",
     "vservo.cli.scenario",
+    "vservo.cli.servo",
     "vservo.cli.demo",
 )
 

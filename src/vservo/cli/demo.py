@@ -1,20 +1,31 @@
-"""``vservo demo``: the main job on built-in defaults (no hardware, no configuration)."""
+"""``vservo demo``: the main job on built-in defaults (no hardware, no configuration).
+
+Shows the RV-M1 model, checks the built-in scenarios, then runs ``vservo compare
+thesis-pose1`` (every registered controller) with its figures and JSON in ``--out``.
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from vservo.cli.robot import format_robot
 from vservo.cli.scenario import cmd_check
 from vservo.robots import load_robot
 from vservo.scenario import BUILTIN_SCENARIOS
 
+#: The scenario the demo compares the controllers on.
+DEMO_SCENARIO = "thesis-pose1"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="run the main job on built-in defaults",
-        description="Show the RV-M1 model and check the built-in scenarios.",
+        description=(
+            "Show the RV-M1 model, check the built-in scenarios, and compare every registered "
+            f"controller on {DEMO_SCENARIO} (table, figures and JSON into --out)."
+        ),
     )
     p.add_argument("--out", default="out", help="folder for figures and JSON (default: out)")
     p.set_defaults(handler=cmd_demo)
@@ -26,4 +37,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for name in BUILTIN_SCENARIOS:
         cmd_check(argparse.Namespace(scenario=name, json=None))
         print()
-    return 0
+    from vservo.cli.servo import cmd_compare
+
+    out = Path(args.out)
+    print(f"== vservo compare {DEMO_SCENARIO} --plots {out} --json {out / 'compare.json'}")
+    compare_args = argparse.Namespace(
+        scenario=DEMO_SCENARIO,
+        controllers=None,
+        gain=None,
+        interaction=None,
+        depth=None,
+        rotation=None,
+        adaptive_gain=None,
+        damping=None,
+        json=str(out / "compare.json"),
+        plots=str(out),
+    )
+    return cmd_compare(compare_args)

@@ -1,0 +1,221 @@
+"""``vservo simulate`` and ``vservo compare``: run controllers on a scenario in simulation.
+
+Exit codes: 0 converged (every run, for ``compare``), 1 any other status, 2 bad input.
+Units on the command line: gain in 1/s, damping dimensionless, pixels, seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from vservo.cli.common import add_json_option, float_list, write_json
+from vservo.errors import EXIT_OK, EXIT_TASK_FAILED, InputError
+
+#: The thesis's simulated convergence times (s), Table 5.1, for controllers that do not
+#: register their own.
+THESIS_TIMES_S: dict[str, float] = {"nmt": 1.25, "ibvs": 21.20, "pbvs": 29.50, "hvs": 21.32}
+
+
+def _adaptive(text: str) -> list[float]:
+    return float_list(text, n=3, what="--adaptive-gain")
+
+
+def _add_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in name (thesis-pose1, thesis-pose2) or TOML path")
+    g = p.add_argument_group("controller options (default: the scenario's [controller] table)")
+    g.add_argument(
+        "--gain", type=float, metavar="LAMBDA", help="gain lambda of de/dt = -lambda e (1/s)"
+    )
+    g.add_argument(
+        "--interaction",
+        choices=("current", "desired", "mean"),
+        help="IBVS interaction matrix: at the current features, the desired ones, or their mean",
+    )
+    g.add_argument(
+        "--depth",
+        choices=("true", "desired", "estimated"),
+        help="IBVS depth: simulated (true), desired depth Z*, or from the PnP pose estimate",
+    )
+    g.add_argument(
+        "--rotation", choices=("thetau", "rpy"), help="PBVS rotation error: theta-u or RPY"
+    )
+    g.add_argument(
+        "--adaptive-gain",
+        type=_adaptive,
+        metavar="L0,LINF,SLOPE0",
+        help="adaptive gain lambda(||e||_inf) with lambda(0)=L0, lambda(inf)=LINF (1/s), slope at 0 = -SLOPE0",
+    )
+    g.add_argument(
+        "--damping",
+        type=float,
+        metavar="MU",
+        help="damped least squares mu (dimensionless; 0: pseudo-inverse)",
+    )
+    add_json_option(p)
+    p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "simulate",
+        help="simulate one controller on a scenario",
+        description=(
+            "Simulate one controller on a scenario and print a summary. Exit code 0 when it "
+            "converged (stacked pixel error below [sim] tolerance_px), 1 otherwise, 2 bad input."
+        ),
+    )
+    s.add_argument(
+        "--controller",
+        required=True,
+        metavar="NAME",
+        help="ibvs, pbvs, hvs, or any registered controller (nmt, fast, ...)",
+    )
+    _add_options(s)
+    s.set_defaults(handler=cmd_simulate)
+
+    c = sub.add_parser(
+        "compare",
+        help="run several controllers on one scenario and tabulate them (thesis Table 5.1)",
+        description=(
+            "Run each controller on the same scenario and print one table: status, convergence "
+            "time (s), final pixel (px), position (mm) and orientation (deg) errors, steps, and "
+            "the thesis's time where known. Exit code 0 when every run converged, else 1."
+        ),
+    )
+    c.add_argument(
+        "--controllers",
+        metavar="A,B,...",
+        help="comma-separated controller names (default: every registered one)",
+    )
+    _add_options(c)
+    c.set_defaults(handler=cmd_compare)
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    return {
+        "gain": args.gain,
+        "interaction": args.interaction,
+        "depth": args.depth,
+        "rotation": args.rotation,
+        "adaptive_gain": None if args.adaptive_gain is None else tuple(args.adaptive_gain),
+        "damping": args.damping,
+    }
+
+
+def thesis_times() -> dict[str, float | None]:
+    """Thesis convergence time per registered controller (s), None where it has none."""
+    from vservo.control import available_controllers
+
+    out: dict[str, float | None] = {}
+    for name, info in available_controllers().items():
+        out[name] = (
+            info.thesis_time_s if info.thesis_time_s is not None else THESIS_TIMES_S.get(name)
+        )
+    return out
+
+
+def run_controllers(
+    scenario_ref: str, controllers: Sequence[str], overrides: dict[str, Any]
+) -> list[Any]:
+    """Load the scenario once and simulate each controller; return the results."""
+    from vservo.control import available_controllers
+    from vservo.scenario import load_scenario
+    from vservo.sim import scenario_options, simulate_scenario
+
+    scenario = load_scenario(scenario_ref)
+    known = available_controllers()
+    for name in controllers:
+        if name not in known:
+            raise InputError(f"unknown controller {name!r}; available: {', '.join(known)}")
+    opts = scenario_options(scenario, overrides)
+    return [simulate_scenario(scenario, name, opts) for name in controllers]
+
+
+def format_summary(result: Any, thesis_s: float | None = None) -> str:
+    """A few lines describing one run (what ``simulate`` prints)."""
+    head = f"{result.scenario} / {result.controller}: {result.status.value}"
+    if result.converged:
+        head += f" in {result.convergence_time_s:.3f} s ({result.steps} control updates)"
+    else:
+        head += f" after {result.t_s[-1]:.3f} s ({result.steps} control updates)"
+    if thesis_s is not None:
+        head += f"; thesis: {thesis_s:.2f} s"
+    lines = [
+        head,
+        f"  {result.message}" if result.message else "",
+        (
+            f"  final pixel error {result.final_pixel_error_px:.3f} px (worst point "
+            f"{result.max_point_error_px:.3f} px), camera position error "
+            f"{1000 * result.final_position_error_m:.3f} mm, orientation error "
+            f"{math.degrees(result.final_orientation_error_rad):.3f} deg"
+        ),
+        "  options: "
+        + ", ".join(
+            f"{k}={v}" for k, v in result.options.items() if k != "extra" and v is not None
+        ),
+    ]
+    return "\n".join(x for x in lines if x)
+
+
+def _out_stream(args: argparse.Namespace) -> TextIO:
+    # Keep stdout clean for JSON when it goes there.
+    return sys.stderr if args.json == "-" else sys.stdout
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    (result,) = run_controllers(args.scenario, [args.controller], _overrides(args))
+    out = _out_stream(args)
+    print(format_summary(result, thesis_times().get(args.controller)), file=out)
+    if args.plots:
+        from vservo.report.servo_figures import plot_run
+
+        paths = plot_run(result, args.plots)
+        print(f"  figures: {len(paths)} PNG files in {args.plots}", file=out)
+    if args.json:
+        write_json(result.to_dict(), args.json)
+    return EXIT_OK if result.converged else EXIT_TASK_FAILED
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from vservo.control import available_controllers
+
+    if args.controllers:
+        names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+        if not names:
+            raise InputError("--controllers: give at least one controller name")
+    else:
+        names = list(available_controllers())
+    results = run_controllers(args.scenario, names, _overrides(args))
+    thesis = thesis_times()
+    from vservo.report.servo_tables import comparison_rows, format_table
+
+    out = _out_stream(args)
+    print(
+        f"{results[0].scenario}: {len(results)} controllers (convergence below "
+        f"{results[0].tolerance_px:g} px)",
+        file=out,
+    )
+    print(format_table(comparison_rows(results, thesis)), file=out)
+    failed = [r for r in results if not r.converged]
+    for r in failed:
+        print(f"  {r.controller}: {r.message}", file=out)
+    if args.plots:
+        from vservo.report.servo_figures import plot_convergence_times, plot_run
+
+        n = 0
+        for r in results:
+            n += len(plot_run(r, args.plots))
+        plot_convergence_times(
+            results,
+            Path(args.plots) / f"{results[0].scenario}_convergence_times.png",
+            thesis_s=thesis,
+        )
+        print(f"figures: {n + 1} PNG files in {args.plots}", file=out)
+    if args.json:
+        write_json([r.to_dict() for r in results], args.json)
+    return EXIT_OK if not failed else EXIT_TASK_FAILED
