@@ -80,6 +80,13 @@ def _arm_plane(arm: SerialArm, q: Array) -> tuple[Array, Array]:
 def workspace_figure(
     ws: Workspace, arm: SerialArm, q: ArrayLike, path: str | Path, *, title: str | None = None
 ) -> Path:
+    """Write :func:`build_workspace_figure` to ``path`` (PNG); return the path."""
+    return _save(build_workspace_figure(ws, arm, q, title=title), path)
+
+
+def build_workspace_figure(
+    ws: Workspace, arm: SerialArm, q: ArrayLike, *, title: str | None = None
+) -> Any:
     """Side section (radial vs height in the arm plane) and top view of the workspace.
 
     Shades where the flange and the wrist centre can be, marks the analytic reach (full
@@ -155,7 +162,7 @@ def workspace_figure(
         fontsize=8,
     )
     fig.suptitle(title or f"{ws.arm_name}: reachable workspace (joint limits applied)")
-    return _save(fig, path)
+    return fig
 
 
 def _draw_arm_3d(ax: Any, arm: SerialArm, q: Array, color: str) -> None:
@@ -190,6 +197,27 @@ def arm_figure(
     target_base: ArrayLike | None = None,
     title: str | None = None,
 ) -> Path:
+    """Write :func:`build_arm_figure` to ``path`` (PNG); return the path."""
+    fig = build_arm_figure(
+        arm,
+        configurations,
+        labels=labels,
+        within_limits=within_limits,
+        target_base=target_base,
+        title=title,
+    )
+    return _save(fig, path)
+
+
+def build_arm_figure(
+    arm: SerialArm,
+    configurations: Sequence[ArrayLike],
+    *,
+    labels: Sequence[str] | None = None,
+    within_limits: Sequence[bool] | None = None,
+    target_base: ArrayLike | None = None,
+    title: str | None = None,
+) -> Any:
     """The arm as a 3-D stick figure with its DH frames (x red, y green, z blue).
 
     One panel per configuration (n,) rad, side by side; configurations outside the joint
@@ -221,21 +249,26 @@ def arm_figure(
             color="k" if ok else "tab:red",
         )
     fig.suptitle(title or f"{arm.name}: stick figure with DH frames (x red, y green, z blue)")
-    return _save(fig, path)
+    return fig
 
 
 def tracking_figures(
     arm: SerialArm, runs: Sequence[TrackResult], out_dir: str | Path, *, prefix: str = "track"
 ) -> list[Path]:
+    """Write :func:`build_tracking_figures` as ``<prefix>_<key>.png`` in ``out_dir``."""
+    figs = build_tracking_figures(arm, runs)
+    return [_save(fig, Path(out_dir) / f"{prefix}_{key}.png") for key, fig in figs.items()]
+
+
+def build_tracking_figures(arm: SerialArm, runs: Sequence[TrackResult]) -> dict[str, Any]:
     """Desired vs achieved path, tracking error, joint angles and rates against the limits.
 
-    ``runs`` are results of the same path (e.g. resolved-rate and per-sample IK). Writes
-    ``<prefix>_path.png``, ``<prefix>_error.png``, ``<prefix>_joints.png`` in ``out_dir``.
+    ``runs`` are results of the same path (e.g. resolved-rate and per-sample IK). Returns
+    the figures keyed ``"path"``, ``"error"``, ``"joints"``.
     """
-    out = Path(out_dir)
     styles = {"resolved-rate": ("tab:blue", "-"), "ik": ("tab:orange", "--")}
     path = runs[0].path
-    written: list[Path] = []
+    figs: dict[str, Any] = {}
 
     # --- path: top view and side view
     fig = _figure(11.0, 4.8)
@@ -263,7 +296,7 @@ def tracking_figures(
     ax_yz.set_title("side view")
     ax_yz.set_aspect("equal", adjustable="datalim")
     fig.suptitle(f"{arm.name}: {path.description}")
-    written.append(_save(fig, out / f"{prefix}_path.png"))
+    figs["path"] = fig
 
     # --- tracking error
     fig = _figure(9.0, 5.0)
@@ -274,12 +307,16 @@ def tracking_figures(
         ax_r.plot(r.t_s, np.degrees(r.rotation_error_rad), color=c, linestyle=ls, label=r.method)
     ax_p.set_ylabel("position error [mm]")
     ax_p.set_yscale("symlog", linthresh=1e-6)
+    top_p = max([1e-3, *(2e3 * r.max_position_error_m for r in runs if r.t_s.size)])
+    ax_p.set_ylim(0.0, top_p)
     ax_p.legend(fontsize=8)
     ax_r.set_ylabel("orientation error [deg]")
-    ax_r.set_yscale("symlog", linthresh=1e-9)
+    ax_r.set_yscale("symlog", linthresh=1e-6)
+    top_r = max([1e-3, *(2 * math.degrees(r.max_rotation_error_rad) for r in runs if r.t_s.size)])
+    ax_r.set_ylim(0.0, top_r)
     ax_r.set_xlabel("time [s]")
     fig.suptitle(f"{arm.name}: tracking error (orientation: after projection to the reachable set)")
-    written.append(_save(fig, out / f"{prefix}_error.png"))
+    figs["error"] = fig
 
     # --- joints
     n = arm.dof
@@ -304,5 +341,5 @@ def tracking_figures(
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
     fig.suptitle(f"{arm.name}: joint motion against the limits")
-    written.append(_save(fig, out / f"{prefix}_joints.png"))
-    return written
+    figs["joints"] = fig
+    return figs

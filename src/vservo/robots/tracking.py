@@ -1071,6 +1071,18 @@ def track_ik(
             )
             break
         label_prev = label
+        jump = np.abs(q - q_prev)
+        if k > 0 and float(np.max(jump)) > math.pi:
+            j = int(np.argmax(jump))
+            run.set_stop(
+                TrackStatus.JOINT_LIMIT,
+                k,
+                f"joint {j + 1} ({arm.joint_names[j]}) would have to jump from "
+                f"{math.degrees(q_prev[j]):.1f} to {math.degrees(q[j]):.1f} deg: following the "
+                f"path needs it beyond its limits [{math.degrees(arm.q_min[j]):.1f}, "
+                f"{math.degrees(arm.q_max[j]):.1f}] deg",
+            )
+            break
         dt = float(path.t_s[k] - path.t_s[k - 1]) if k > 0 else 1.0
         qd = (q - q_prev) / dt if k > 0 else np.zeros(arm.dof)
         Jt, _, _ = _task(arm, q, R_d, path.p_base[k])
