@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "vservo.cli.scenario",
     "vservo.cli.servo",
     "vservo.cli.demo",
+    "vservo.cli.hardware",
 )
 
 

@@ -656,10 +656,20 @@ class MovemasterDriver:
         self.set_tool_length(self.settings.tool_length_m)
         return self.origin()
 
-    def assume_joints(self, q_rad: ArrayLike) -> WhereReading:
+    def assume_joints(
+        self, q_rad: ArrayLike, *, raise_on_disagreement: bool = True
+    ) -> WhereReading:
         """Adopt a joint state known from elsewhere (e.g. a state file), confirmed by ``WH``.
 
-        Raises RobotError (and faults) when ``WH`` disagrees; the state becomes READY otherwise.
+        Parameters
+        ----------
+        q_rad:
+            (5,) joints (rad, vservo convention), rounded to the unit's 0.1 deg grid.
+        raise_on_disagreement:
+            When ``WH`` disagrees the driver faults; raise RobotError (default) or just return
+            the reading (``agrees`` False) so it can be shown.
+
+        The state becomes READY when ``WH`` agrees.
         """
         if self._state == DriverState.FAULTED:
             self._require_open("WH")
@@ -671,7 +681,12 @@ class MovemasterDriver:
             joint_names=self.arm.joint_names,
         )
         self._tenths = tenths
-        reading = self._confirm("adopting the joint state")
+        if raise_on_disagreement:
+            reading = self._confirm("adopting the joint state")
+        else:
+            reading = self.where()
+            if reading.agrees is False:
+                return reading
         self._state = DriverState.READY
         return reading
 

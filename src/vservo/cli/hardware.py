@@ -1,0 +1,449 @@
+"""``vservo move``, ``vservo where``, ``vservo emulate``: the real robot link on the command line.
+
+Degrees and metres on the command line (each option names its unit); vservo's joint
+convention (standard DH, positive waist toward -X); the drive unit's own numbers (mm, deg, its
+frame) are shown as it reports them. See ``docs/robot-link.md``.
+
+The drive unit cannot report joint angles, so a motion needs a known joint state: ``--home``
+runs the start-up sequence (``RS``, ``NT``, ``TL``, ``OG``: all joints 0), or ``--state FILE``
+reads the joints a previous vservo command left there, confirms them with ``WH``, and writes
+the new ones after the move.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vservo.cli.common import add_json_option, float_list, write_json
+from vservo.errors import InputError
+from vservo.robots import FreeCamera, SerialArm, load_robot
+
+ROBOT_HELP = "arm model: built-in name (rv-m1) or a robot TOML file (default: rv-m1)"
+STATE_VERSION = 1
+
+
+# ---------------------------------------------------------------------- option helpers
+def _q_deg(text: str) -> list[float]:
+    return float_list(text, n=5, what="--q-deg")
+
+
+def _level(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer 0..9, got {text!r}") from None
+    if not 0 <= value <= 9:
+        raise argparse.ArgumentTypeError(f"expected an integer 0..9, got {value}")
+    return value
+
+
+def _nonneg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _nonneg(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("expected a number > 0, got 0")
+    return value
+
+
+def _listen(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"PORT must be an integer, got {port!r}") from None
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"PORT must be 0..65535, got {number}")
+    return host, number
+
+
+def _add_robot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="rv-m1", help=ROBOT_HELP)
+    p.add_argument(
+        "--waist-sign",
+        type=int,
+        choices=(-1, 1),
+        default=-1,
+        help="unit waist = SIGN x vservo waist (dimensionless; default -1: the unit counts "
+        "clockwise seen from above, see docs/robot-link.md)",
+    )
+
+
+def _add_port_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--port",
+        required=True,
+        metavar="URL",
+        help="serial port or pyserial URL: /dev/ttyUSB0, COM3, socket://HOST:PORT, loop://",
+    )
+    _add_robot(p)
+    g = p.add_argument_group("serial settings (the drive unit's switches decide)")
+    g.add_argument("--baud", type=int, default=9600, help="baud rate, bit/s (default 9600)")
+    g.add_argument("--bytesize", type=int, choices=(7, 8), default=7, help="data bits (default 7)")
+    g.add_argument("--parity", choices=("E", "O", "N"), default="E", help="parity (default E)")
+    g.add_argument("--stopbits", type=int, choices=(1, 2), default=2, help="stop bits (default 2)")
+    g.add_argument("--no-rtscts", action="store_true", help="disable the RTS/CTS handshake")
+    g.add_argument(
+        "--reply-timeout-s",
+        type=_positive,
+        default=2.0,
+        help="wait for a reply line, s (default 2)",
+    )
+    g.add_argument(
+        "--pacing-s", type=_nonneg, default=0.1, help="pause after each command, s (default 0.1)"
+    )
+    g.add_argument(
+        "--move-timeout-s", type=_positive, default=60.0, help="longest motion, s (default 60)"
+    )
+    g.add_argument(
+        "--ready-wait",
+        choices=("auto", "cts", "poll"),
+        default="auto",
+        help="how to know a move ended: CTS line, WH polling, or auto (CTS on real ports)",
+    )
+    g.add_argument(
+        "--tool-length-m",
+        type=_nonneg,
+        default=0.0,
+        help="tool length sent with TL by --home and assumed by the WH cross-check, m (default 0)",
+    )
+    g.add_argument(
+        "--tolerance-mm",
+        type=_positive,
+        default=2.0,
+        help="largest WH vs tracked-joints disagreement, mm (default 2)",
+    )
+
+
+def _arm(name: str) -> SerialArm:
+    robot = load_robot(name)
+    if isinstance(robot, FreeCamera) or robot.dof != 5:
+        raise InputError(f"--robot {name}: the drive unit drives a 5-joint arm")
+    return robot
+
+
+def _driver(args: argparse.Namespace, arm: SerialArm, *, limits: Any = None) -> Any:
+    from vservo.hardware.driver import DriverSettings, MovemasterDriver, SerialSettings
+    from vservo.hardware.protocol import UnitConvention
+
+    serial_settings = SerialSettings(
+        baudrate=args.baud,
+        bytesize=args.bytesize,
+        parity=args.parity,
+        stopbits=args.stopbits,
+        rtscts=not args.no_rtscts,
+        reply_timeout_s=args.reply_timeout_s,
+    )
+    settings = DriverSettings(
+        pacing_s=args.pacing_s,
+        ready_wait=args.ready_wait,
+        move_timeout_s=args.move_timeout_s,
+        position_tolerance_m=args.tolerance_mm / 1000.0,
+        tool_length_m=args.tool_length_m,
+        default_speed_level=getattr(args, "speed_level", 3),
+    )
+    return MovemasterDriver(
+        args.port,
+        arm,
+        serial_settings=serial_settings,
+        settings=settings,
+        convention=UnitConvention(waist_sign=args.waist_sign),
+        limits=limits,
+    )
+
+
+# ---------------------------------------------------------------------- state file
+def read_state(path: Path, arm: SerialArm) -> np.ndarray:
+    """Joint angles (5,) rad from a state file written by ``vservo move``."""
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the state file: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not a JSON state file: {exc}") from None
+    if not isinstance(data, dict) or data.get("version") != STATE_VERSION:
+        raise InputError(f"{path}: not a vservo joint-state file (version {STATE_VERSION})")
+    if data.get("robot") != arm.name:
+        raise InputError(f"{path}: state of robot {data.get('robot')!r}, not {arm.name!r}")
+    q = data.get("q_deg")
+    if not isinstance(q, list) or len(q) != 5 or not all(isinstance(v, int | float) for v in q):
+        raise InputError(f"{path}: 'q_deg' must be 5 numbers")
+    return np.radians(np.array(q, dtype=float))
+
+
+def write_state(path: Path, arm: SerialArm, q_rad: np.ndarray, port: str) -> None:
+    """Write the tracked joints (deg, vservo convention) for the next command."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {
+        "version": STATE_VERSION,
+        "robot": arm.name,
+        "port": port,
+        "q_deg": [round(math.degrees(float(v)), 3) for v in q_rad],
+        "written_unix_s": round(time.time(), 3),
+        "note": "joint angles tracked by vservo (the drive unit cannot report them)",
+    }
+    path.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _deg_list(q: np.ndarray | None) -> list[float] | None:
+    return None if q is None else [round(math.degrees(float(v)), 3) + 0.0 for v in q]
+
+
+def _reading_json(reading: Any) -> dict[str, Any]:
+    x, y, z, p, r = reading.values_unit
+    out: dict[str, Any] = {
+        "reply": reading.reply,
+        "unit_frame": {"x_mm": x, "y_mm": y, "z_mm": z, "pitch_deg": p, "roll_deg": r},
+        "p_base_tool_m": reading.pose.p_base_tool_m,
+        "pitch_rad": reading.pose.pitch_rad,
+        "roll_rad": reading.pose.roll_rad,
+        "q_tracked_deg": _deg_list(reading.q_rad),
+        "agrees": reading.agrees,
+    }
+    if reading.agrees is not None:
+        out["position_error_m"] = reading.position_error_m
+        out["pitch_error_rad"] = reading.pitch_error_rad
+        out["roll_error_rad"] = reading.roll_error_rad
+    return out
+
+
+def _print_reading(reading: Any) -> None:
+    x, y, z, p, r = reading.values_unit
+    print(
+        f"unit reports (its frame): x {x:.1f} mm, y {y:.1f} mm, z {z:.1f} mm, pitch {p:.1f} deg, roll {r:.1f} deg"
+    )
+    if reading.q_rad is None:
+        print("tracked joints: unknown (use vservo move --home, or --state FILE)")
+        return
+    q = ", ".join(f"{v:.1f}" for v in _deg_list(reading.q_rad) or [])
+    print(f"tracked joints (deg, vservo convention): {q}")
+    verdict = "agrees" if reading.agrees else "DISAGREES"
+    print(
+        f"cross-check: {verdict} ({reading.position_error_m * 1000:.2f} mm, pitch "
+        f"{math.degrees(reading.pitch_error_rad):.2f} deg, roll {math.degrees(reading.roll_error_rad):.2f} deg)"
+    )
+
+
+# ---------------------------------------------------------------------- commands
+def register(sub: argparse._SubParsersAction) -> None:
+    mv = sub.add_parser(
+        "move",
+        help="move the real arm (or the emulator) to absolute joint angles, safely",
+        description=(
+            "Move the RV-M1 to absolute joint angles through the drive unit: safety checks "
+            "(limits less a margin, sampled path, speed), SP, one MJ, ER after each command, "
+            "and a WH cross-check. The joint state must be known: --home (RS, NT, TL, OG) or "
+            "--state FILE. Exit code 0 done, 1 refused or failed (safety, robot, link), 2 bad input."
+        ),
+    )
+    _add_port_options(mv)
+    mv.add_argument(
+        "--q-deg",
+        required=True,
+        type=_q_deg,
+        metavar="A,B,C,D,E",
+        help="target joint angles in degrees (vservo convention); write --q-deg=-10,... when the first is negative",
+    )
+    mv.add_argument(
+        "--speed-level", type=_level, default=3, help="SP level 0 (slowest)..9 (fastest), default 3"
+    )
+    mv.add_argument(
+        "--acceleration", choices=("H", "L"), default="H", help="SP H (short) or L (long) ramps"
+    )
+    mv.add_argument(
+        "--home", action="store_true", help="run RS, NT, TL, OG first (joints become 0)"
+    )
+    mv.add_argument(
+        "--state",
+        metavar="FILE",
+        help="joint-state file (JSON, deg): read and confirmed with WH unless --home; written after",
+    )
+    mv.add_argument(
+        "--margin-deg",
+        type=_nonneg,
+        default=1.0,
+        help="kept inside every joint limit, deg (default 1)",
+    )
+    mv.add_argument(
+        "--max-speed-level",
+        type=_level,
+        default=9,
+        help="highest SP level allowed (0..9, default 9)",
+    )
+    add_json_option(mv)
+    mv.set_defaults(handler=cmd_move)
+
+    wh = sub.add_parser(
+        "where",
+        help="read the pose the drive unit reports (WH) and the tracked joints",
+        description=(
+            "Ask the drive unit where it is (WH: x, y, z in mm and pitch, roll in deg, its frame). "
+            "With --state FILE the tracked joints are shown and cross-checked. Exit code 0, or 1 "
+            "when the link fails or the cross-check disagrees, 2 bad input."
+        ),
+    )
+    _add_port_options(wh)
+    wh.add_argument("--state", metavar="FILE", help="joint-state file written by vservo move (deg)")
+    add_json_option(wh)
+    wh.set_defaults(handler=cmd_where)
+
+    em = sub.add_parser(
+        "emulate",
+        help="run a drive-unit emulator (TCP for socket://, or a pseudo-terminal)",
+        description=(
+            "Emulate the RV-M1 drive unit: the Movemaster command language, the arm's kinematics, "
+            "assumed speed levels, busy/queue behaviour, error modes I and II, WH and ER. Connect "
+            "with --port socket://HOST:PORT (or the printed pty path). Stops on Ctrl-C."
+        ),
+    )
+    em.add_argument("robot", help="arm model to emulate: rv-m1 or a robot TOML file")
+    em.add_argument(
+        "--listen",
+        type=_listen,
+        default=("127.0.0.1", 0),
+        metavar="HOST:PORT",
+        help="TCP address to listen on (PORT 0: any free port; default 127.0.0.1:0)",
+    )
+    em.add_argument("--log", metavar="FILE", help="append every command received to FILE (text)")
+    em.add_argument(
+        "--pty", action="store_true", help="also serve on a pseudo-terminal and print its path"
+    )
+    em.add_argument(
+        "--time-scale",
+        type=_positive,
+        default=1.0,
+        help="multiply every move's duration (dimensionless; 1 = the assumed real time)",
+    )
+    em.add_argument(
+        "--duration-s",
+        type=_positive,
+        help="stop after this many seconds (default: run until Ctrl-C)",
+    )
+    em.add_argument(
+        "--waist-sign",
+        type=int,
+        choices=(-1, 1),
+        default=-1,
+        help="unit waist = SIGN x vservo waist (dimensionless; default -1)",
+    )
+    em.set_defaults(handler=cmd_emulate)
+
+
+def cmd_move(args: argparse.Namespace) -> int:
+    from vservo.hardware.safety import SafetyLimits, check_joint_target, check_speed_level
+
+    arm = _arm(args.robot)
+    q_goal = np.radians(np.array(args.q_deg, dtype=float))
+    state_path = Path(args.state) if args.state else None
+    if not args.home and (state_path is None or not state_path.exists()):
+        why = (
+            f"the state file {state_path} does not exist" if state_path else "no --state FILE given"
+        )
+        raise InputError(
+            f"the joint state is unknown ({why}); the drive unit cannot report joint angles: "
+            "pass --home (RS, NT, TL, OG) or --state FILE written by an earlier vservo move"
+        )
+    q_known = None if args.home or state_path is None else read_state(state_path, arm)
+    limits = SafetyLimits.from_arm(
+        arm, margin_rad=math.radians(args.margin_deg), max_speed_level=args.max_speed_level
+    )
+    # Refuse an unsafe target before the port is even opened (and before --home moves).
+    check_joint_target(limits, q_goal)
+    check_speed_level(limits, args.speed_level)
+    with _driver(args, arm, limits=limits) as driver:
+        if args.home:
+            driver.home()
+        else:
+            driver.assume_joints(q_known)
+        report = driver.move_joints(
+            q_goal, speed_level=args.speed_level, acceleration=args.acceleration
+        )
+        if state_path is not None:
+            write_state(state_path, arm, driver.q_rad, args.port)
+    plan = report.plan
+    if args.json != "-":
+        print(f"sent: {'; '.join(plan.commands)}")
+        print(
+            f"speed level {plan.speed_level}{plan.acceleration}: predicted "
+            f"{plan.predicted_duration_s:.3f} s (assumed speed table), measured "
+            f"{report.measured_duration_s:.3f} s to ready"
+        )
+        _print_reading(report.where)
+    if args.json:
+        write_json(
+            {
+                "commands": list(plan.commands),
+                "speed_level": plan.speed_level,
+                "acceleration": plan.acceleration,
+                "q_goal_deg": _deg_list(plan.q_goal_rad),
+                "predicted_duration_s": plan.predicted_duration_s,
+                "measured_duration_s": report.measured_duration_s,
+                "where": _reading_json(report.where),
+            },
+            args.json,
+        )
+    return 0
+
+
+def cmd_where(args: argparse.Namespace) -> int:
+    arm = _arm(args.robot)
+    q_known = read_state(Path(args.state), arm) if args.state else None
+    with _driver(args, arm) as driver:
+        if q_known is None:
+            reading = driver.where()
+        else:
+            reading = driver.assume_joints(q_known, raise_on_disagreement=False)
+    if args.json != "-":
+        _print_reading(reading)
+    if args.json:
+        write_json(_reading_json(reading), args.json)
+    return 1 if reading.agrees is False else 0
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    from vservo.hardware.emulator import MovemasterEmulator
+    from vservo.hardware.protocol import UnitConvention
+
+    arm = _arm(args.robot)
+    emu = MovemasterEmulator(
+        arm,
+        convention=UnitConvention(waist_sign=args.waist_sign),
+        time_scale=args.time_scale,
+        log_path=args.log,
+    )
+    try:
+        host, port = emu.start_tcp(*args.listen)
+    except OSError as exc:
+        emu.stop()
+        raise InputError(f"--listen {args.listen[0]}:{args.listen[1]}: {exc.strerror}") from None
+    with emu:
+        print(f"emulating {arm.name} on socket://{host}:{port}", flush=True)
+        if args.pty:
+            print(f"pseudo-terminal: {emu.start_pty()}", flush=True)
+        deadline = math.inf if args.duration_s is None else time.monotonic() + args.duration_s
+        try:
+            while time.monotonic() < deadline:
+                time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        n = len(emu.log)
+    print(f"emulator stopped after {n} command(s)", file=sys.stderr)
+    return 0
