@@ -300,12 +300,13 @@ def build_tracking_figures(arm: SerialArm, runs: Sequence[TrackResult]) -> dict[
 
     # --- tracking error
     fig = _figure(9.0, 5.0)
-    ax_p, ax_r = fig.subplots(2, 1, sharex=True)
+    ax_p, ax_r = fig.subplots(2, 1)
     for r in runs:
         c, ls = styles.get(r.method, ("tab:green", "-"))
         ax_p.plot(r.t_s, r.position_error_m * 1000.0, color=c, linestyle=ls, label=r.method)
         ax_r.plot(r.t_s, np.degrees(r.rotation_error_rad), color=c, linestyle=ls, label=r.method)
     ax_p.set_ylabel("position error [mm]")
+    ax_p.set_xlabel("time [s]")
     ax_p.set_yscale("symlog", linthresh=1e-6)
     top_p = max([1e-3, *(2e3 * r.max_position_error_m for r in runs if r.t_s.size)])
     ax_p.set_ylim(0.0, top_p)
@@ -321,7 +322,7 @@ def build_tracking_figures(arm: SerialArm, runs: Sequence[TrackResult]) -> dict[
     # --- joints
     n = arm.dof
     fig = _figure(11.0, 2.0 * n + 0.6)
-    axes = fig.subplots(n, 2, sharex=True, squeeze=False)
+    axes = fig.subplots(n, 2, squeeze=False)
     for j in range(n):
         ax_q, ax_v = axes[j]
         for r in runs:
@@ -334,12 +335,12 @@ def build_tracking_figures(arm: SerialArm, runs: Sequence[TrackResult]) -> dict[
             ax_v.axhline(math.degrees(lim), **_LIMIT_STYLE)
         ax_q.set_ylabel(f"{arm.joint_names[j]} [deg]")
         ax_v.set_ylabel(f"{arm.joint_names[j]} rate [deg/s]")
+        ax_q.set_xlabel("time [s]")
+        ax_v.set_xlabel("time [s]")
     axes[0, 0].plot([], [], **_LIMIT_STYLE, label="limit")
     axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[0, 0].set_title("joint angles")
     axes[0, 1].set_title("joint rates")
-    axes[-1, 0].set_xlabel("time [s]")
-    axes[-1, 1].set_xlabel("time [s]")
     fig.suptitle(f"{arm.name}: joint motion against the limits")
     figs["joints"] = fig
     return figs
