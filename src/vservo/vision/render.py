@@ -478,18 +478,17 @@ def render_checkerboard(
         raise InputError(
             f"checkerboard: need >= 2x2 inner corners and square_m > 0, got {pattern}, {square_m}"
         )
-    pm = plane_map(camera, T_cam_board)
-    h, w = camera.height_px, camera.width_px
-    full = (slice(0, h), slice(0, w))
-    dXdu, dXdv, dYdu, dYdv = pm.jacobian(full)
+    pm = plane_map(camera, T_cam_board, precise=False)
+    dXdv, dXdu = cast(list[Array], np.gradient(pm.X))
+    dYdv, dYdu = cast(list[Array], np.gradient(pm.Y))
     s = float(square_m)
     # Square wave of each axis, anti-aliased: +1 inside an even square, -1 in an odd one.
     waves = []
     for coord, dcu, dcv in ((pm.X, dXdu, dXdv), (pm.Y, dYdu, dYdv)):
-        f = coord / s + 1.0  # grid lines at integers
+        f = coord * np.float32(1.0 / s) + np.float32(1.0)  # grid lines at integers
         frac = f - np.floor(f)
-        dist_m = s * (0.5 - np.abs(frac - 0.5))  # distance to the nearest grid line
-        sign = np.where(np.floor(f).astype(np.int64) % 2 == 0, 1.0, -1.0)
+        dist_m = np.float32(s) * (0.5 - np.abs(frac - 0.5))  # distance to the nearest grid line
+        sign = np.where(np.floor(f).astype(np.int32) % 2 == 0, np.float32(1.0), np.float32(-1.0))
         px = np.hypot(dcu, dcv)
         with np.errstate(divide="ignore", invalid="ignore"):
             d_px = np.where(px > 0, dist_m / px, np.inf)
