@@ -206,3 +206,28 @@ def test_plan_refuses_unsafe_moves() -> None:
         E.plan_to_commands(
             ARM, np.zeros(5), _deg(60, 10, -10, 0, 0), speed_level=9, speed_table=too_fast
         )
+
+
+@given(st.lists(st.floats(-2.5, 2.5, allow_nan=False), min_size=5, max_size=5))
+@settings(max_examples=50)
+def test_trapezoid_bound_agrees_with_the_trajectory_module(dq: list[float]) -> None:
+    """Two implementations: execution's trapezoid bound vs trajectory.minimum_time (no jerk)."""
+    from vservo.trajectory import JointLimits, minimum_time
+
+    limits = JointLimits(qd_max=ARM.qd_max, qdd_max=ARM.qdd_max)
+    ours = E.minimum_time_trapezoid(dq, ARM.qd_max, ARM.qdd_max)
+    theirs = minimum_time(np.zeros(5), np.asarray(dq), limits).duration_s
+    assert ours == pytest.approx(theirs, rel=1e-9, abs=1e-12)
+    # At level 9 with H the unit's synchronised move is never faster than the bound.
+    move = E.predicted_move(ARM, dq, speed_level=9)
+    assert move.duration_s >= ours - 1e-12
+
+
+def test_ruckig_plan_duration_maps_to_level_9() -> None:
+    from vservo.trajectory import JointLimits, plan_time_optimal
+
+    q0, q1 = _deg(0, 10, -20, 0, 0), _deg(50, 40, -70, 20, 60)
+    traj = plan_time_optimal(q0, q1, JointLimits.from_robot(ARM))
+    plan = E.plan_to_commands(ARM, q0, q1, plan_duration_s=traj.duration_s)
+    assert plan.speed_level == 9
+    assert plan.plan_duration_s == pytest.approx(traj.duration_s)
