@@ -148,7 +148,7 @@ def find_board_corners(
 
 
 def calibrate_camera(
-    images: Sequence[ArrayLike] | dict[str, ArrayLike],
+    images: Sequence[ArrayLike] | dict[str, Any],
     pattern: tuple[int, int],
     square_m: float,
     *,
@@ -220,8 +220,8 @@ def calibrate_camera(
         flags |= cv2.CALIB_FIX_K3
     if zero_tangent:
         flags |= cv2.CALIB_ZERO_TANGENT_DIST
-    K0 = None
-    d0 = None
+    K0 = np.eye(3)
+    d0 = np.zeros(5)
     if camera_guess is not None:
         flags |= cv2.CALIB_USE_INTRINSIC_GUESS
         K0 = camera_guess.K.copy()

@@ -266,10 +266,13 @@ def load_handeye_data(path: str | Path, *, camera: Camera | None = None) -> Hand
         raise InputError(f"{p}: no [[station]] entries")
     robot = None
     if "robot" in data:
-        from vservo.robots import load_robot
+        from vservo.robots import SerialArm, load_robot
 
         model = str(data["robot"])
-        robot = load_robot(str(p.parent / model) if model.endswith(".toml") else model)
+        loaded = load_robot(str(p.parent / model) if model.endswith(".toml") else model)
+        if not isinstance(loaded, SerialArm):
+            raise InputError(f"{p}: robot = {model!r} is not an arm (no joints for q_deg)")
+        robot = loaded
     if camera is None and "camera" in data:
         from vservo.vision.calibrate import load_camera
 

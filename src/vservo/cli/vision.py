@@ -1,0 +1,545 @@
+"""Vision commands: ``detect``, ``pose``, ``render``, ``calibrate camera``, ``calibrate handeye``.
+
+Units at the edge: pixels (px), millimetres for the board square and the hand-eye residuals,
+degrees for angles; the JSON output keeps SI units (m, rad) in keys that say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vservo.cli.common import add_json_option, float_list, write_json
+from vservo.errors import InputError
+
+_PATTERN_HELP = "board size in INNER corners, COLSxROWS (e.g. 9x6)"
+
+
+def _pattern(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(p) for p in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--pattern: expected COLSxROWS, got {text!r}") from None
+    if cols < 2 or rows < 2:
+        raise argparse.ArgumentTypeError(f"--pattern: need at least 2x2 inner corners, got {text}")
+    return cols, rows
+
+
+def _floats(text: str, n: int, what: str) -> list[float]:
+    try:
+        return float_list(text, n=n, what=what)
+    except argparse.ArgumentTypeError as exc:
+        raise InputError(str(exc)) from None
+
+
+def _colors(text: str) -> list[str]:
+    return [c.strip() for c in text.split(",") if c.strip()]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    # detect
+    d = sub.add_parser(
+        "detect",
+        help="find the four coloured circles in an image (centres in px, by colour)",
+        description=(
+            "Detect the target's coloured circles (chroma blobs or circular Hough transform, "
+            "sub-pixel centres). Exit 1 with the colour named when one is missing or ambiguous."
+        ),
+    )
+    d.add_argument("image", help="image file (PNG, JPEG, ...)")
+    d.add_argument(
+        "--colors",
+        type=_colors,
+        default=["red", "green", "blue", "yellow"],
+        metavar="A,B,...",
+        help="colours to find, each exactly once (default red,green,blue,yellow)",
+    )
+    d.add_argument(
+        "--method",
+        choices=("blobs", "hough"),
+        default="blobs",
+        help="candidate stage: chroma blobs (default) or circular Hough transform",
+    )
+    d.add_argument(
+        "--annotate", metavar="OUT.png", help="write the image with the detections drawn"
+    )
+    add_json_option(d)
+    d.set_defaults(handler=cmd_detect)
+
+    # pose
+    p = sub.add_parser(
+        "pose",
+        help="pose of the target in the camera frame from an image (PnP)",
+        description="Detect the circles, then estimate T_camera_object by PnP (IPPE + LM).",
+    )
+    p.add_argument("image", help="image file")
+    p.add_argument(
+        "--scenario",
+        required=True,
+        help="scenario (built-in name or TOML) giving target and camera",
+    )
+    p.add_argument(
+        "--camera", metavar="CAMERA.toml", help="camera file overriding the scenario's [camera]"
+    )
+    add_json_option(p)
+    p.set_defaults(handler=cmd_pose)
+
+    # render
+    r = sub.add_parser(
+        "render",
+        help="render the image the camera would see of the scenario's target",
+        description=(
+            "Render the target as the scenario's camera sees it (lens distortion, optional "
+            "noise, blur, brightness). Pose: --q-deg (arms), --camera-pose, or --at start|goal."
+        ),
+    )
+    r.add_argument("scenario", help="built-in name (thesis-pose1, thesis-pose2) or TOML path")
+    where = r.add_mutually_exclusive_group()
+    where.add_argument("--q-deg", metavar="Q1,...", help="joint angles of the arm (deg)")
+    where.add_argument(
+        "--camera-pose",
+        metavar="X,Y,Z,ROLL,PITCH,YAW",
+        help="camera pose in the base (world) frame: position (m), RPY angles (deg)",
+    )
+    where.add_argument(
+        "--at",
+        choices=("start", "goal"),
+        default="start",
+        help="the scenario's start or goal camera pose (default start)",
+    )
+    r.add_argument("--out", required=True, metavar="IMAGE.png", help="output image file")
+    r.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="GREY",
+        help="sensor noise standard deviation (grey levels 0-255, default 0)",
+    )
+    r.add_argument(
+        "--blur-px",
+        type=float,
+        default=0.0,
+        metavar="PX",
+        help="Gaussian blur standard deviation (px, default 0)",
+    )
+    r.add_argument(
+        "--brightness",
+        type=float,
+        default=1.0,
+        metavar="GAIN",
+        help="intensity gain (dimensionless, default 1)",
+    )
+    r.add_argument("--seed", type=int, default=0, help="seed of the noise (integer)")
+    r.set_defaults(handler=cmd_render)
+
+    # calibrate
+    c = sub.add_parser(
+        "calibrate",
+        help="camera (Zhang) and hand-eye (Tsai-Lenz, ...) calibration",
+        description="Calibration of the camera's intrinsics and of its pose on the flange.",
+    )
+    csub = c.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND", required=True)
+    cc = csub.add_parser(
+        "camera",
+        help="intrinsics and distortion from checkerboard images (Zhang's method)",
+        description=(
+            "Find the board in each image, calibrate (cv2.calibrateCameraExtended), print the "
+            "RMS and per-image reprojection errors (px) and the images where no board was found."
+        ),
+    )
+    cc.add_argument("images", nargs="+", help="checkerboard images (at least 4 with the board)")
+    cc.add_argument("--pattern", type=_pattern, required=True, help=_PATTERN_HELP)
+    cc.add_argument(
+        "--square-mm", type=float, required=True, metavar="S", help="side of one square (mm)"
+    )
+    cc.add_argument(
+        "--detector",
+        choices=("sb", "classic"),
+        default="sb",
+        help="corner detector: findChessboardCornersSB (default) or findChessboardCorners + cornerSubPix",
+    )
+    cc.add_argument("--fix-k3", action="store_true", help="hold k3 at 0 (few images, mild lens)")
+    cc.add_argument(
+        "--out", metavar="camera.toml", help="write the [camera] section (px, OpenCV order)"
+    )
+    add_json_option(cc)
+    cc.add_argument(
+        "--plots",
+        metavar="DIR",
+        help="write distortion.png (distortion vectors, px) and errors.png (per-image RMS, px)",
+    )
+    cc.set_defaults(handler=cmd_calibrate_camera)
+
+    he = csub.add_parser(
+        "handeye",
+        help="T_flange_camera from robot stations (AX = XB)",
+        description=(
+            "Hand-eye calibration from a TOML file of stations (flange pose as q_deg or a pose; "
+            "board as a pose or an image). Prints T_flange_camera (mm, deg) and the AX = XB "
+            "residuals (deg, mm) of each method."
+        ),
+    )
+    he.add_argument(
+        "--data", required=True, metavar="FILE", help="stations file (TOML, docs/vision.md)"
+    )
+    he.add_argument(
+        "--method",
+        choices=("tsai", "park", "horaud", "andreff", "daniilidis", "all"),
+        default="tsai",
+        help="solver (default tsai); all: every method side by side",
+    )
+    he.add_argument(
+        "--camera", metavar="CAMERA.toml", help="camera file, needed when stations give images"
+    )
+    he.add_argument(
+        "--out",
+        metavar="FILE.toml",
+        help="write flange_to_camera = { xyz_m, rpy_deg } of the chosen (or Tsai's) solution",
+    )
+    add_json_option(he)
+    he.set_defaults(handler=cmd_calibrate_handeye)
+
+
+# --------------------------------------------------------------------------- helpers
+def _read_image(path: str) -> np.ndarray:
+    import cv2
+
+    if not Path(path).is_file():
+        raise InputError(f"image not found: {path}")
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"cannot read image {path} (not an image file?)")
+    return np.asarray(img)
+
+
+def _write_image(path: str, image: np.ndarray) -> None:
+    import cv2
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(path, image):
+        raise InputError(f"cannot write image {path} (unknown extension?)")
+
+
+def _pose_summary(T: np.ndarray) -> str:
+    from vservo.geometry import xyz_rpy_from_pose
+
+    xyz, rpy = xyz_rpy_from_pose(T)
+    return (
+        f"xyz = [{', '.join(f'{1000 * v:.2f}' for v in xyz)}] mm, "
+        f"rpy = [{', '.join(f'{math.degrees(v):.3f}' for v in rpy)}] deg"
+    )
+
+
+def _pose_json(T: np.ndarray) -> dict[str, Any]:
+    from vservo.geometry import xyz_rpy_from_pose
+
+    xyz, rpy = xyz_rpy_from_pose(T)
+    return {"matrix": T, "xyz_m": xyz, "rpy_deg": np.degrees(rpy)}
+
+
+def _annotate(image: np.ndarray, detections: Any) -> np.ndarray:
+    import cv2
+
+    from vservo.vision.render import CIRCLE_BGR
+
+    out = image.copy()
+    shift = 4
+    for c in detections.circles.values():
+        centre = tuple(round(v * (1 << shift)) for v in c.centre_px)
+        axes = tuple(round(v * (1 << shift)) for v in c.axes_px)
+        colour = (255, 255, 255)
+        cv2.ellipse(
+            out, centre, axes, math.degrees(c.angle_rad), 0, 360, colour, 1, cv2.LINE_AA, shift
+        )
+        cv2.drawMarker(
+            out,
+            (round(c.centre_px[0]), round(c.centre_px[1])),
+            (0, 0, 0),
+            cv2.MARKER_CROSS,
+            10,
+            1,
+        )
+        label = f"{c.color} ({c.centre_px[0]:.2f}, {c.centre_px[1]:.2f})"
+        org = (int(c.centre_px[0] + c.axes_px[0] + 4), int(c.centre_px[1]))
+        cv2.putText(
+            out,
+            label,
+            org,
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            CIRCLE_BGR.get(c.color, colour),
+            1,
+            cv2.LINE_AA,
+        )
+    return out
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_detect(args: argparse.Namespace) -> int:
+    from vservo.vision.detect import DetectOptions, detect_circles
+
+    image = _read_image(args.image)
+    det = detect_circles(image, tuple(args.colors), options=DetectOptions(method=args.method))
+    rep = {
+        "image": args.image,
+        "method": det.method,
+        "circles": {
+            c.color: {
+                "centre_px": c.centre_px,
+                "radius_px": c.radius_px,
+                "axes_px": c.axes_px,
+                "angle_deg": math.degrees(c.angle_rad),
+                "area_px": c.area_px,
+            }
+            for c in det.circles.values()
+        },
+    }
+    if args.annotate:
+        _write_image(args.annotate, _annotate(image, det))
+    if args.json:
+        write_json(rep, args.json)
+    if args.json != "-":
+        print(f"{args.image}: {len(det.circles)} circles ({det.method})")
+        for c in det.circles.values():
+            print(
+                f"  {c.color:8s} centre = ({c.centre_px[0]:8.3f}, {c.centre_px[1]:8.3f}) px, "
+                f"radius = {c.radius_px:6.2f} px"
+            )
+    return 0
+
+
+def cmd_pose(args: argparse.Namespace) -> int:
+    from vservo.scenario import load_scenario
+    from vservo.vision.calibrate import load_camera
+    from vservo.vision.pose import pose_from_image
+
+    scenario = load_scenario(args.scenario)
+    camera = load_camera(args.camera) if args.camera else scenario.camera
+    image = _read_image(args.image)
+    if image.shape[:2] != (camera.height_px, camera.width_px):
+        raise InputError(
+            f"{args.image}: image is {image.shape[1]}x{image.shape[0]} px, the camera "
+            f"{camera.width_px}x{camera.height_px} px"
+        )
+    det, est = pose_from_image(image, camera, scenario.target)
+    rep = {
+        "image": args.image,
+        "T_camera_object": _pose_json(est.T_cam_obj),
+        "reprojection_error_px": est.reprojection_error_px,
+        "ambiguous": est.ambiguous,
+        "alternative": None if est.alternative is None else _pose_json(est.alternative),
+        "alternative_error_px": est.alternative_error_px,
+        "features_px": {c: det.circles[c].centre_px for c in scenario.target.colors},
+    }
+    if args.json:
+        write_json(rep, args.json)
+    if args.json != "-":
+        print(f"T_camera_object: {_pose_summary(est.T_cam_obj)}")
+        print(f"  reprojection error {est.reprojection_error_px:.3f} px (RMS)")
+        if est.ambiguous and est.alternative is not None:
+            print(
+                f"  AMBIGUOUS: the other planar solution fits with {est.alternative_error_px:.3f} px: "
+                f"{_pose_summary(est.alternative)}"
+            )
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from vservo.geometry import invert, pose_from_xyz_rpy
+    from vservo.scenario import load_scenario
+    from vservo.vision.render import RenderOptions, render_target
+
+    scenario = load_scenario(args.scenario)
+    if args.q_deg is not None:
+        if not scenario.is_arm:
+            raise InputError(
+                f"--q-deg: scenario {scenario.name} has a free camera; use --camera-pose"
+            )
+        arm = scenario.arm
+        q = np.radians(_floats(args.q_deg, arm.dof, "--q-deg"))
+        arm.check_limits(q, "--q-deg")
+        T_base_cam = scenario.T_base_cam(q)
+    elif args.camera_pose is not None:
+        v = _floats(args.camera_pose, 6, "--camera-pose")
+        T_base_cam = pose_from_xyz_rpy(v[:3], np.radians(v[3:]))
+    else:
+        T_base_cam = scenario.T_base_cam_start if args.at == "start" else scenario.T_base_cam_goal
+    if args.noise < 0 or args.blur_px < 0 or args.brightness <= 0:
+        raise InputError("--noise and --blur-px must be >= 0, --brightness > 0")
+    opts = RenderOptions(
+        noise_sigma=args.noise, blur_sigma_px=args.blur_px, brightness_gain=args.brightness
+    )
+    T_cam_obj = invert(T_base_cam) @ scenario.T_base_object
+    img = render_target(
+        scenario.camera,
+        T_cam_obj,
+        scenario.target,
+        options=opts,
+        rng=np.random.default_rng(args.seed),
+    )
+    _write_image(args.out, img)
+    print(
+        f"wrote {args.out} ({img.shape[1]}x{img.shape[0]} px); camera: {_pose_summary(T_base_cam)}"
+    )
+    return 0
+
+
+def _plot_calibration(res: Any, out_dir: str) -> list[str]:
+    from matplotlib.figure import Figure
+
+    from vservo.vision.calibrate import distortion_field
+
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    cam = res.camera
+    u, v, du, dv = distortion_field(cam, step_px=32)
+    fig = Figure(figsize=(7.5, 5.6))
+    ax = fig.add_subplot()
+    mag = np.hypot(du, dv)
+    q = ax.quiver(u, v, du, dv, mag, angles="xy", scale_units="xy", scale=1.0, cmap="viridis")
+    fig.colorbar(q, ax=ax, label="displacement (px)")
+    ax.plot([cam.cx], [cam.cy], "r+", markersize=12, label="principal point")
+    ax.set_xlim(-10, cam.width_px + 10)
+    ax.set_ylim(cam.height_px + 10, -10)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    k = cam.distortion
+    ax.set_title(
+        f"lens distortion (vectors true scale): k1={k[0]:.3g} k2={k[1]:.3g} p1={k[2]:.2g} "
+        f"p2={k[3]:.2g} k3={k[4]:.3g}",
+        fontsize=9,
+    )
+    ax.legend(loc="lower right", fontsize=8)
+    p1 = d / "distortion.png"
+    fig.savefig(p1, dpi=110)
+    fig2 = Figure(figsize=(7.5, 3.6))
+    ax2 = fig2.add_subplot()
+    names = list(res.per_view_rms_px)
+    ax2.bar(range(len(names)), [res.per_view_rms_px[n] for n in names])
+    ax2.axhline(res.rms_px, color="k", linestyle="--", label=f"overall RMS {res.rms_px:.3f} px")
+    ax2.set_xticks(range(len(names)), [Path(n).name for n in names], rotation=60, fontsize=7)
+    ax2.set_xlabel("image")
+    ax2.set_ylabel("RMS reprojection error (px)")
+    ax2.legend(fontsize=8)
+    fig2.tight_layout()
+    p2 = d / "errors.png"
+    fig2.savefig(p2, dpi=110)
+    return [str(p1), str(p2)]
+
+
+def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    from vservo.vision.calibrate import calibrate_camera, camera_toml
+
+    if not (args.square_mm > 0 and math.isfinite(args.square_mm)):
+        raise InputError(f"--square-mm must be > 0, got {args.square_mm}")
+    images: dict[str, Any] = {path: _read_image(path) for path in args.images}
+    res = calibrate_camera(
+        images, args.pattern, args.square_mm / 1000.0, detector=args.detector, fix_k3=args.fix_k3
+    )
+    cam = res.camera
+    rep = {
+        "camera": {
+            "width_px": cam.width_px,
+            "height_px": cam.height_px,
+            "fx_px": cam.fx,
+            "fy_px": cam.fy,
+            "cx_px": cam.cx,
+            "cy_px": cam.cy,
+            "distortion": cam.distortion,
+        },
+        "rms_px": res.rms_px,
+        "per_image_rms_px": res.per_view_rms_px,
+        "rejected": [{"image": n, "reason": r} for n, r in res.rejected],
+        "pattern": list(args.pattern),
+        "square_mm": args.square_mm,
+    }
+    if args.out:
+        comment = (
+            f"vservo calibrate camera: {len(res.per_view_rms_px)} images, pattern "
+            f"{args.pattern[0]}x{args.pattern[1]}, square {args.square_mm} mm, "
+            f"RMS {res.rms_px:.4f} px"
+        )
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(camera_toml(cam, comment=comment))
+    plots = _plot_calibration(res, args.plots) if args.plots else []
+    if args.json:
+        write_json(rep | {"plots": plots}, args.json)
+    if args.json != "-":
+        print(f"calibrated from {len(res.per_view_rms_px)} of {len(images)} images")
+        print(
+            f"  fx = {cam.fx:.3f} px, fy = {cam.fy:.3f} px, cx = {cam.cx:.3f} px, cy = {cam.cy:.3f} px"
+        )
+        print(f"  distortion k1, k2, p1, p2, k3 = {', '.join(f'{x:.5g}' for x in cam.distortion)}")
+        print(f"  RMS reprojection error {res.rms_px:.4f} px")
+        for n, e in res.per_view_rms_px.items():
+            print(f"    {n}: {e:.4f} px")
+        for n, r in res.rejected:
+            print(f"  rejected {n}: {r}", file=sys.stderr)
+        if args.out:
+            print(f"  wrote {args.out}")
+        for p in plots:
+            print(f"  wrote {p}")
+    return 0
+
+
+def cmd_calibrate_handeye(args: argparse.Namespace) -> int:
+    from vservo.geometry import xyz_rpy_from_pose
+    from vservo.vision.calibrate import load_camera
+    from vservo.vision.handeye import (
+        calibrate_handeye,
+        calibrate_handeye_all,
+        load_handeye_data,
+    )
+
+    camera = load_camera(args.camera) if args.camera else None
+    data = load_handeye_data(args.data, camera=camera)
+    if args.method == "all":
+        results = calibrate_handeye_all(data.T_base_flange, data.T_cam_board)
+    else:
+        results = {
+            args.method: calibrate_handeye(data.T_base_flange, data.T_cam_board, method=args.method)
+        }
+    chosen = results["tsai"] if "tsai" in results else next(iter(results.values()))
+    rep = {
+        "stations": data.names,
+        "results": {
+            m: {
+                "T_flange_camera": _pose_json(r.T_flange_cam),
+                "rotation_rms_deg": r.rotation_rms_deg,
+                "translation_rms_mm": r.translation_rms_mm,
+                "rotation_max_deg": r.rotation_max_deg,
+                "translation_max_mm": r.translation_max_mm,
+            }
+            for m, r in results.items()
+        },
+    }
+    if args.out:
+        xyz, rpy = xyz_rpy_from_pose(chosen.T_flange_cam)
+        text = (
+            f"# vservo calibrate handeye ({chosen.method}, {chosen.n_stations} stations): "
+            f"residual RMS {chosen.rotation_rms_deg:.3f} deg, {chosen.translation_rms_mm:.2f} mm\n"
+            "[camera]\n"
+            f"flange_to_camera = {{ xyz_m = [{', '.join(f'{v:.6f}' for v in xyz)}], "
+            f"rpy_deg = [{', '.join(f'{math.degrees(v):.4f}' for v in rpy)}] }}\n"
+        )
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    if args.json:
+        write_json(rep, args.json)
+    if args.json != "-":
+        print(f"hand-eye calibration from {len(data.names)} stations")
+        print(f"  {'method':11s} {'T_flange_camera':64s} {'rot RMS':>9s} {'trans RMS':>10s}")
+        for m, r in results.items():
+            print(
+                f"  {m:11s} {_pose_summary(r.T_flange_cam):64s} {r.rotation_rms_deg:7.3f} deg "
+                f"{r.translation_rms_mm:7.2f} mm"
+            )
+        if args.out:
+            print(f"  wrote {args.out} ({chosen.method})")
+    return 0
