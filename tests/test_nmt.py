@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,3 +189,24 @@ def test_nmt_controller_is_registered() -> None:
     info = available_controllers()["nmt"]
     assert info.thesis_time_s == 1.25
     assert isinstance(make_controller("nmt"), NMTController)
+
+
+def test_nmt_figures_are_written(tmp_path: Path) -> None:
+    from vservo.report.nmt_figures import planned_trajectory, plot_nmt
+
+    sc = load_scenario("thesis-pose1")
+    r = simulate_scenario(sc, "nmt")
+    paths = plot_nmt(r, sc.arm, tmp_path, colors=sc.target.colors)
+    assert [p.name for p in paths] == [
+        "thesis-pose1_nmt_joint_profiles.png",
+        "thesis-pose1_nmt_camera_path.png",
+        "thesis-pose1_nmt_image_before_after.png",
+    ]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The figure's trajectory is the run's: same duration as recorded.
+    assert planned_trajectory(r, sc.arm).duration_s == pytest.approx(
+        r.extra["trajectory_duration_s"]
+    )
+    with pytest.raises(InputError, match="not an arm look-then-move run"):
+        planned_trajectory(simulate_scenario(sc, "ibvs"), sc.arm)
