@@ -311,3 +311,16 @@ def test_polyline_rejects_bad_input():
         polyline_path([[0.0, 0.3, 0.2]])
     with pytest.raises(InputError, match="speed_m_s"):
         polyline_path([[0.0, 0.3, 0.2], [0.1, 0.3, 0.2]], speed_m_s=0.0)
+
+
+def test_resolved_rate_tracks_with_a_6dof_arm_too():
+    arm = load_robot("puma560")
+    assert isinstance(arm, SerialArm)
+    path = line_path((-0.1, 0.5, 0.4), (0.1, 0.5, 0.45))
+    # A start on the path found with roboticstoolbox's ikine_LM (tool down at the first point).
+    q0 = np.radians([-95.804, 159.336, 12.245, 0.0, 8.419, 84.196])
+    run = track_resolved_rate(arm, path, q_start=q0)
+    assert run.ok, run.stop
+    assert run.max_position_error_m < TOL_TRACK_M
+    assert run.closest_singularity.kind == "jacobian"
+    assert np.all(np.isnan(run.elbow_sin))

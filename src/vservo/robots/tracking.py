@@ -803,7 +803,8 @@ def _start(
     try:
         return arm.ik(_ik_pose(path, 0)).q
     except UnreachableError as exc:
-        status = TrackStatus.OUT_OF_REACH if exc.missing_m > 0 else TrackStatus.JOINT_LIMIT
+        limits = exc.missing_m == 0 and _is_rvm1(arm)  # the numerical IK cannot tell why
+        status = TrackStatus.JOINT_LIMIT if limits else TrackStatus.OUT_OF_REACH
         run.set_stop(status, 0, f"the start of the path cannot be reached: {exc}")
         return None
 
@@ -1053,6 +1054,8 @@ def track_ik(
             loss = _reach_loss(arm, path, k, run) if exc.missing_m > 0 else None
             if loss is not None:
                 run.set_stop(loss[0], k, loss[1])
+            elif not _is_rvm1(arm):
+                run.set_stop(TrackStatus.OUT_OF_REACH, k, f"out of reach: {exc}")
             else:
                 near = unlimited.ik(T_d, q_near=q_prev).q
                 why = _joint_outside(arm, _unwrap_near(arm, near, q_prev)) or str(exc)
