@@ -33,6 +33,20 @@ from vservo.control.base import (
 Array = NDArray[np.float64]
 
 
+def point_interaction(xy: Array, Z: Array) -> Array:
+    """Interaction matrix (2N, 6) of points, as :func:`vservo.camera.interaction_matrix`.
+
+    Written with scalar arithmetic and one array construction, which is faster for the few
+    points of a servo task (the test suite checks both agree).
+    """
+    rows: list[list[float]] = []
+    for (x, y), z in zip(xy.tolist(), Z.tolist(), strict=True):
+        iz = 1.0 / z
+        rows.append([-iz, 0.0, x * iz, x * y, -(1.0 + x * x), y])
+        rows.append([0.0, -iz, y * iz, 1.0 + y * y, -x * y, -x])
+    return np.array(rows)
+
+
 def ibvs_task(
     xy: Array,
     Z: Array,
@@ -49,11 +63,11 @@ def ibvs_task(
     """
     e = (xy - xy_d).reshape(-1)
     if interaction == "current":
-        return e, interaction_matrix(xy, Z)
+        return e, point_interaction(xy, Z)
     Ld = interaction_matrix(xy_d, Z_d) if L_desired is None else L_desired
     if interaction == "desired":
         return e, Ld
-    return e, 0.5 * (interaction_matrix(xy, Z) + Ld)
+    return e, 0.5 * (point_interaction(xy, Z) + Ld)
 
 
 def depths_from_pose(T_cam_obj: Array, points_obj_m: Array) -> Array:

@@ -11,7 +11,7 @@ detect the circles, estimate the pose) plugs in with :func:`register_measure` un
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,9 +23,8 @@ from vservo.sim.world import World
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One image's worth of features.
+class Measurement(NamedTuple):
+    """One image's worth of features (an immutable named tuple: made once per step).
 
     Attributes
     ----------
@@ -48,15 +47,65 @@ class Measurement:
     Z_true_m: Array
 
 
+#: Up to this many points, :func:`measure_ideal` projects with scalar arithmetic (faster
+#: than array operations on a few rows); beyond, or with distortion, it uses
+#: :func:`vservo.camera.project_points`.
+SCALAR_PATH_MAX_POINTS = 16
+
+
+def _project_scalar(world: World, T_base_cam: Array) -> tuple[Array | None, Array, bool]:
+    """Pinhole projection (no distortion) of the target: ``(uv (N, 2), Z (N,), inside)``.
+
+    ``uv`` is None when a point is at or behind the camera (the caller falls back to the
+    general projection, which reports it); ``inside`` is True when every pixel is inside
+    the image.
+    """
+    cam = world.camera
+    fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
+    u_max, v_max = cam.width_px - 1.0, cam.height_px - 1.0
+    inside = True
+    (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz), _ = T_base_cam.tolist()
+    uv: list[tuple[float, float]] = []
+    Zs: list[float] = []
+    for X, Y, Zb in world.points_base_list:
+        dx, dy, dz = X - tx, Y - ty, Zb - tz
+        zc = r02 * dx + r12 * dy + r22 * dz  # camera frame: R^T (p - t)
+        if zc <= 1e-9:
+            return None, np.empty(0), False
+        u = fx * (r00 * dx + r10 * dy + r20 * dz) / zc + cx
+        v = fy * (r01 * dx + r11 * dy + r21 * dz) / zc + cy
+        if not (0.0 <= u <= u_max and 0.0 <= v <= v_max):
+            inside = False
+        uv.append((u, v))
+        Zs.append(zc)
+    return np.array(uv), np.array(Zs), inside
+
+
 MeasureFn = Callable[[World, Array, np.random.Generator], Measurement]
 
 
 def measure_ideal(world: World, T_base_cam: Array, rng: np.random.Generator) -> Measurement:
-    """Project the target with the true camera; add ``pixel_noise_px`` and ``depth_noise_m``."""
-    T_cam_obj = invert(T_base_cam) @ world.T_base_object
-    from vservo.camera import project_points
+    """Project the target with the true camera; add ``pixel_noise_px`` and ``depth_noise_m``.
 
-    uv, visible, Z = project_points(world.camera, T_cam_obj, world.points_obj_m)
+    Without lens distortion and with every point in front of the camera the projection is
+    done here in a few array operations (this runs once per control step); otherwise it is
+    :func:`vservo.camera.project_points`.
+    """
+    _, _, hi, distorted = world.projection_constants
+    uv = None
+    inside = False
+    if not distorted and len(world.points_obj_m) <= SCALAR_PATH_MAX_POINTS:
+        uv, Z, inside = _project_scalar(world, T_base_cam)
+    if uv is None:
+        from vservo.camera import project_points
+
+        uv, visible, Z = project_points(
+            world.camera, invert(T_base_cam) @ world.T_base_object, world.points_obj_m
+        )
+    elif inside:
+        visible = world.all_visible
+    else:
+        visible = np.asarray(((uv >= 0.0) & (uv <= hi)).all(axis=1))
     uv_meas = uv
     Z_meas = Z
     if world.pixel_noise_px > 0:

@@ -57,7 +57,7 @@ from vservo.control.base import (
     make_controller,
 )
 from vservo.errors import InputError, VisionError
-from vservo.geometry import invert, se3_exp, twist_transform
+from vservo.geometry import invert, twist_transform
 from vservo.robots import FreeCamera, SerialArm
 from vservo.scenario import Scenario
 from vservo.sim.measure import MeasureFn, get_measure, measure_ideal
@@ -118,11 +118,34 @@ class RunSettings:
 
 
 # --------------------------------------------------------------------------- linear algebra
-def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array, float]:
-    """``x = J^+ e`` (pseudo-inverse, SVD) or the damped least squares with ``damping`` mu.
+#: Reciprocal condition number (1-norm, LAPACK ``dpocon``) of ``J^T J`` above which
+#: :func:`solve_task` takes the fast Cholesky path; below it the SVD decides (and measures
+#: the rank).
+FAST_RCOND = 1e-10
 
-    Returns ``(x, ratio)`` with ``ratio = sigma_min / sigma_max`` of J (``inf`` when damped:
-    not computed). ``x`` is NaN-free only when ``ratio >= rcond`` or ``damping > 0``.
+_LAPACK: Any = None
+
+
+def _lapack() -> Any:
+    global _LAPACK
+    if _LAPACK is None:
+        from scipy.linalg import lapack
+
+        _LAPACK = lapack
+    return _LAPACK
+
+
+def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array, float]:
+    """``x = J^+ e`` (pseudo-inverse) or the damped least squares with ``damping`` mu.
+
+    Returns ``(x, ratio)`` with ``ratio`` the ``sigma_min / sigma_max`` of J (on the fast path
+    the estimate ``sqrt(rcond_1(J^T J))``; ``inf`` when damped). ``x`` is NaN when
+    ``ratio < rcond`` without damping (the caller reports ``singular``).
+
+    For a tall, well-conditioned J (the usual case: 8 x 6 for four points) the normal
+    equations ``J^T J x = J^T e`` are solved by Cholesky (LAPACK ``dposv``) with a condition
+    estimate (``dpocon``): the same ``J^+ e`` for full column rank, at a fraction of the
+    cost of the SVD, which is used otherwise.
     """
     m, n = J.shape
     if damping > 0.0:
@@ -132,11 +155,56 @@ def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array,
         else:
             x = np.asarray(J.T @ np.linalg.solve(J @ J.T + mu2 * np.eye(m), e), dtype=float)
         return x, math.inf
+    if m >= n:
+        lp = _lapack()
+        A = J.T @ J
+        c, x, info = lp.dposv(A, J.T @ e)
+        if info == 0:
+            # The trace bounds the 2-norm from above: a conservative condition estimate.
+            rc, info2 = lp.dpocon(c, float(np.trace(A)))
+            if info2 == 0 and rc > FAST_RCOND:
+                return x, math.sqrt(rc)
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     ratio = float(s[-1] / s[0]) if s[0] > 0 else 0.0
     if ratio < rcond:
         return np.full(n, np.nan), ratio
     return Vt.T @ ((U.T @ e) / s), ratio
+
+
+def exp_step(T: Array, xi: Array) -> Array:
+    """``T @ se3_exp(xi)`` (4, 4) for a twist ``xi = (v, omega) * dt`` (6,), written out.
+
+    The same closed form as :func:`vservo.geometry.se3_exp` (Rodrigues for R, the left
+    Jacobian V for the translation) with scalar arithmetic, for the inner loop.
+    """
+    vx, vy, vz, wx, wy, wz = xi.tolist()
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < 1e-18:
+        a, b, c = 1.0, 0.5, 1.0 / 6.0
+    else:
+        th = math.sqrt(th2)
+        sn = math.sin(th)
+        a = sn / th
+        b = (1.0 - math.cos(th)) / th2
+        c = (th - sn) / (th2 * th)
+    # W^2 = w w^T - th2 I
+    xx, yy, zz = wx * wx - th2, wy * wy - th2, wz * wz - th2
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    r00, r01, r02 = 1.0 + b * xx, -a * wz + b * xy, a * wy + b * xz
+    r10, r11, r12 = a * wz + b * xy, 1.0 + b * yy, -a * wx + b * yz
+    r20, r21, r22 = -a * wy + b * xz, a * wx + b * yz, 1.0 + b * zz
+    v00, v01, v02 = 1.0 + c * xx, -b * wz + c * xy, b * wy + c * xz
+    v10, v11, v12 = b * wz + c * xy, 1.0 + c * yy, -b * wx + c * yz
+    v20, v21, v22 = -b * wy + c * xz, b * wx + c * yz, 1.0 + c * zz
+    E = np.array(
+        [
+            [r00, r01, r02, v00 * vx + v01 * vy + v02 * vz],
+            [r10, r11, r12, v10 * vx + v11 * vy + v12 * vz],
+            [r20, r21, r22, v20 * vx + v21 * vy + v22 * vz],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    return T @ E
 
 
 def saturate_joint_velocity(qd: Array, qd_max: Array) -> Array:
@@ -190,6 +258,8 @@ def simulate(
     settle = settings.settle_window_s
     damping = settings.damping
     rcond = settings.singular_rcond
+    diverge_factor = settings.diverge_factor
+    t_end = settings.max_time_s - 1e-9
     goal_uv = world.goal_uv_px
     names = belief.colors
     # Twist transforms: believed (for control) and true (for the recorded camera twist).
@@ -225,6 +295,14 @@ def simulate(
     message = ""
     last_pose: list[Array | None] = [None]
     zero6 = np.zeros(6)
+    # Fast paths of the inner loop (same results as the generic functions).
+    bc = belief.camera
+    fast_normalize = not bc.has_distortion
+    c_belief = np.array([bc.cx, bc.cy])
+    inv_f_belief = np.array([1.0 / bc.fx, 1.0 / bc.fy])
+    free_unlimited = (
+        free is not None and math.isinf(free.v_max_m_s) and math.isinf(free.w_max_rad_s)
+    )
     zero_n = None if arm is None else np.zeros(arm.dof)
 
     def limit_check(q_new: Array, when: float) -> None:
@@ -244,15 +322,16 @@ def simulate(
     try:
         while True:
             m = measure(world, T, rng)
-            d = m.uv_true_px - goal_uv
-            err = float(math.sqrt(float(np.sum(d * d)))) if m.visible.all() else math.nan
+            all_visible = bool(m.visible.all())
+            d = (m.uv_true_px - goal_uv).ravel()
+            err = math.sqrt(float(d @ d)) if all_visible else math.nan
             ts.append(t)
             Ts.append(T)
             feats.append(m.uv_px)
             errs.append(err)
             if q is not None:
                 qs.append(q)
-            if not m.visible.all():
+            if not all_visible:
                 i = int(np.flatnonzero(~m.visible)[0])
                 if not m.Z_true_m[i] > 0:
                     why = f"went behind the camera (depth {m.Z_true_m[i]:.3f} m)"
@@ -274,13 +353,13 @@ def simulate(
                 first_below = None
             if e0 is None:
                 e0 = max(err, tol)
-            if err > settings.diverge_factor * e0:
+            if err > diverge_factor * e0:
                 raise _Stop(
                     Status.DIVERGED,
                     f"pixel error {err:.1f} px grew above {settings.diverge_factor:g} times "
                     f"the initial {e0:.1f} px at t = {t:.3f} s",
                 )
-            if t >= settings.max_time_s - 1e-9:
+            if t >= t_end:
                 if first_below is not None:
                     raise _Stop(Status.CONVERGED, "")
                 raise _Stop(
@@ -304,7 +383,9 @@ def simulate(
                 obs = Observation(
                     t_s=t,
                     uv_px=uv_meas,
-                    xy=normalize_pixels(belief.camera, uv_meas),
+                    xy=(uv_meas - c_belief) * inv_f_belief
+                    if fast_normalize
+                    else normalize_pixels(belief.camera, uv_meas),
                     Z_m=m.Z_m,
                     q=None if q is None else q.copy(),
                     pose_fn=pose_fn,
@@ -327,14 +408,16 @@ def simulate(
             h = dt
             twist = zero6
             qd = zero_n
-            if isinstance(cmd, TrajectoryCommand):
+            is_traj = type(cmd) is TrajectoryCommand
+            if is_traj:
                 if arm is None:
                     raise InputError("a trajectory command needs an arm, not a free camera")
+                assert isinstance(cmd, TrajectoryCommand)
                 traj, traj_t0, traj_dur = cmd, t, cmd.resolved_duration_s()
             elif cmd is not None:
                 traj = None
 
-            if (traj is not None and cmd is None) or isinstance(cmd, TrajectoryCommand):
+            if (traj is not None and cmd is None) or is_traj:
                 assert traj is not None and q is not None and arm is not None
                 remaining = traj_t0 + traj_dur - t
                 if remaining > 1e-12:
@@ -346,7 +429,7 @@ def simulate(
                     q = q_new
                 else:
                     traj = None
-            elif isinstance(cmd, TaskCommand | TwistCommand):
+            elif isinstance(cmd, (TaskCommand, TwistCommand)):
                 if isinstance(cmd, TaskCommand):
                     L, e, gain = cmd.interaction, cmd.error, cmd.gain
                 else:
@@ -356,7 +439,7 @@ def simulate(
                         v = e.copy()
                     else:
                         x, ratio = solve_task(L, e, damping, rcond)
-                        if not np.isfinite(x).all():
+                        if not math.isfinite(float(x @ x)):
                             raise _Stop(
                                 Status.SINGULAR,
                                 f"interaction matrix ({L.shape[0]}x6) lost rank at t = {t:.3f} s "
@@ -365,8 +448,8 @@ def simulate(
                         v = -gain * x
                     if isinstance(cmd, TaskCommand) and cmd.feedforward is not None:
                         v = v + cmd.feedforward
-                    twist = free.saturate(v)
-                    T = T @ se3_exp(twist * h)
+                    twist = v if free_unlimited else free.saturate(v)
+                    T = exp_step(T, twist * h)
                 else:
                     assert arm is not None and q is not None
                     J_cam = cV_f_belief @ arm.jacobian(q, frame="flange")
@@ -376,7 +459,7 @@ def simulate(
                     else:
                         J, rhs = L @ J_cam, e
                     x, ratio = solve_task(J, rhs, damping, rcond)
-                    if not np.isfinite(x).all():
+                    if not math.isfinite(float(x @ x)):
                         raise _Stop(
                             Status.SINGULAR,
                             f"task Jacobian J = L cV_f fJ ({J.shape[0]}x{J.shape[1]}) lost rank "
@@ -399,7 +482,7 @@ def simulate(
                 limit_check(q_new, t + h)
                 twist = cV_f_true @ (arm.jacobian(q, frame="flange") @ qd)
                 q = q_new
-            if not (np.isfinite(twist).all() and (qd is None or np.isfinite(qd).all())):
+            if not math.isfinite(float(twist @ twist) + (0.0 if qd is None else float(qd @ qd))):
                 raise _Stop(Status.DIVERGED, f"non-finite command at t = {t:.3f} s")
             if arm is not None and q is not None:
                 T = world.T_base_cam(q)

@@ -28,6 +28,7 @@ transform (``T_flange_cam = I``, the hand-eye error is ignored).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -135,6 +136,36 @@ class World:
         """True camera pose (4, 4) at joint angles ``q`` (rad)."""
         assert isinstance(self.robot, SerialArm)
         return self.robot.fk(q) @ self.T_flange_cam
+
+    @cached_property
+    def points_base_m(self) -> Array:
+        """(N, 3) the target's points in the base frame (m)."""
+        T = self.T_base_object
+        return self.points_obj_m @ T[:3, :3].T + T[:3, 3]
+
+    @cached_property
+    def projection_constants(self) -> tuple[Array, Array, Array, bool]:
+        """``(f (2,), c (2,), (width - 1, height - 1), has_distortion)`` of the true camera."""
+        c = self.camera
+        return (
+            np.array([c.fx, c.fy]),
+            np.array([c.cx, c.cy]),
+            np.array([c.width_px - 1.0, c.height_px - 1.0]),
+            c.has_distortion,
+        )
+
+    @cached_property
+    def points_base_list(self) -> list[list[float]]:
+        """:attr:`points_base_m` as nested lists (for scalar inner loops)."""
+        out: list[list[float]] = self.points_base_m.tolist()
+        return out
+
+    @cached_property
+    def all_visible(self) -> NDArray[np.bool_]:
+        """(N,) all True (shared, read-only): the visibility mask when every point is seen."""
+        a = np.ones(len(self.points_obj_m), dtype=bool)
+        a.setflags(write=False)
+        return a
 
     def project(self, T_base_cam: Array) -> tuple[Array, NDArray[np.bool_], Array]:
         """Noise-free projection with the true camera: ``(uv (N, 2) px, visible (N,), Z (N,) m)``."""

@@ -1,0 +1,148 @@
+"""Benchmark: one IBVS control step, vservo against machinevision-toolbox-python's ``IBVS``.
+
+The scene is the classic one (Corke, RVC3 §15.2; ``tests/test_servo_classic.py``): a free
+camera, four points, the current interaction matrix with exact depth. One *step* is what
+the toolbox's ``IBVS.step`` does: project the points, build the interaction matrix, solve
+for the camera twist, move the camera, record the history. Both run in this process; each
+figure is the best of several repeats (us per step). Then the whole-run time of
+``vservo simulate thesis-pose1 --controller ibvs``, in process and as a command.
+
+Goal: at most 50 us per step (the toolbox takes about 250 us). Run with ``make bench``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPEATS = 15
+#: Steps of the long vservo run (the tolerance is unreachable, so it runs until max_time_s).
+LONG_RUN_STEPS = 1000
+GOAL_US = 50.0
+
+
+def _classic_world():  # type: ignore[no-untyped-def]
+    from vservo.scenario import parse_scenario
+    from vservo.sim import build_world
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_servo_classic import CLASSIC  # the scene, written once
+
+    return build_world(parse_scenario(CLASSIC, source="classic"))
+
+
+def vservo_step_us() -> float:
+    """Best per-step time (us) of the simulator loop over a long IBVS run."""
+    from vservo.control import ServoOptions, make_controller
+    from vservo.sim import RunSettings, simulate
+
+    world = _classic_world()
+    settings = RunSettings(dt_s=1.0, max_time_s=float(LONG_RUN_STEPS), tolerance_px=1e-300)
+    best = math.inf
+    for _ in range(REPEATS):
+        ctrl = make_controller("ibvs", ServoOptions(gain=0.08))
+        t0 = time.perf_counter()
+        r = simulate(world, ctrl, settings)
+        dt = time.perf_counter() - t0
+        best = min(best, dt / len(r.t_s))
+    return best * 1e6
+
+
+def vservo_law_us() -> float:
+    """Best time (us) of the law alone: update (e, L), solve the twist, integrate the pose."""
+    from vservo.control import ControlContext, Observation, ServoOptions, make_controller
+    from vservo.sim.measure import measure_ideal
+    from vservo.sim.run import exp_step, solve_task
+
+    world = _classic_world()
+    ctrl = make_controller("ibvs", ServoOptions(gain=0.08))
+    ctrl.reset(ControlContext(belief=world.belief, goal=world.goal, dt_s=1.0))
+    m = measure_ideal(world, world.T_base_cam_start, np.random.default_rng(0))
+    cam = world.belief.camera
+    xy = (m.uv_px - [cam.cx, cam.cy]) / [cam.fx, cam.fy]
+    obs = Observation(t_s=0.0, uv_px=m.uv_px, xy=xy, Z_m=m.Z_m, q=None, pose_fn=lambda: np.eye(4))
+    T = world.T_base_cam_start
+    n = 2000
+    best = math.inf
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            cmd = ctrl.update(obs)
+            x, _ = solve_task(cmd.interaction, cmd.error, 0.0, 1e-9)  # type: ignore[union-attr]
+            exp_step(T, -cmd.gain * x)  # type: ignore[union-attr]
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+def toolbox_step_us() -> float:
+    """Best per-step time (us) of machinevision-toolbox's IBVS.step on the same scene."""
+    from machinevisiontoolbox import IBVS, CentralCamera, mkgrid
+    from spatialmath import SE3
+
+    cam = CentralCamera.Default(pose=SE3.Trans(1, 1, -3) * SE3.Rz(0.6))
+    P = mkgrid(2, side=0.5, pose=SE3.Tz(3))
+    p_d = 200 * np.array([[-1, -1, 1, 1], [-1, 1, 1, -1]]) + np.c_[cam.pp]
+    ibvs = IBVS(cam, P=P, p_d=p_d, graphics=False, lmbda=0.08)
+    best = math.inf
+    steps = 84
+    for _ in range(REPEATS):
+        ibvs.init()
+        with contextlib.redirect_stdout(io.StringIO()):
+            t0 = time.perf_counter()
+            for k in range(steps):
+                ibvs.step(k)
+            dt = time.perf_counter() - t0
+        best = min(best, dt / steps)
+    return best * 1e6
+
+
+def whole_run_s() -> tuple[float, float, int]:
+    """``simulate thesis-pose1 --controller ibvs``: in-process run time (s), command time (s)."""
+    from vservo.scenario import load_scenario
+    from vservo.sim import simulate_scenario
+
+    sc = load_scenario("thesis-pose1")
+    simulate_scenario(sc, "ibvs")  # warm up (imports)
+    best = math.inf
+    steps = 0
+    for _ in range(5):
+        t0 = time.perf_counter()
+        r = simulate_scenario(sc, "ibvs")
+        best = min(best, time.perf_counter() - t0)
+        steps = len(r.t_s)
+    exe = Path(sys.executable).with_name("vservo")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vservo.cli"]
+    t0 = time.perf_counter()
+    subprocess.run(
+        [*cmd, "simulate", "thesis-pose1", "--controller", "ibvs"], check=True, capture_output=True
+    )
+    return best, time.perf_counter() - t0, steps
+
+
+def main() -> int:
+    ours = vservo_step_us()
+    law = vservo_law_us()
+    peer = toolbox_step_us()
+    print("IBVS control step, classic scene (4 points, current L, free camera), best of", REPEATS)
+    print(f"  vservo simulator loop     {ours:8.1f} us/step  (goal <= {GOAL_US:.0f} us)")
+    print(f"  vservo law only           {law:8.1f} us/step  (update + solve + integrate)")
+    print(f"  machinevision-toolbox     {peer:8.1f} us/step  (IBVS.step)")
+    print(f"  ratio toolbox / vservo    {peer / ours:8.2f} x")
+    run_s, cmd_s, samples = whole_run_s()
+    print("vservo simulate thesis-pose1 --controller ibvs")
+    print(f"  in process                {run_s * 1e3:8.1f} ms  ({samples} samples, RV-M1 arm)")
+    print(
+        f"  as a command              {cmd_s * 1e3:8.1f} ms  (with interpreter start and imports)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""The inner loop's fast paths agree with the generic functions they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vservo.camera import Camera, interaction_matrix, project_points
+from vservo.control.ibvs import point_interaction
+from vservo.geometry import invert, pose_from_xyz_rpy, se3_exp
+from vservo.scenario import load_scenario, parse_scenario
+from vservo.sim import build_world, solve_task
+from vservo.sim.measure import measure_ideal
+from vservo.sim.run import exp_step
+
+FREE = """
+name = "free"
+[robot]
+model = "free-camera"
+camera_start = { xyz_m = [0.0, 0.0, 0.0], rpy_deg = [0.0, 0.0, 0.0] }
+camera_goal = { xyz_m = [0.0, 0.0, 0.5], rpy_deg = [0.0, 0.0, 0.0] }
+[camera]
+[target]
+base_to_object = { xyz_m = [0.0, 0.0, 1.0], rpy_deg = [0.0, 0.0, 0.0] }
+points_m = [[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]]
+"""
+
+
+def test_exp_step_equals_se3_exp(rng: np.random.Generator) -> None:
+    T = pose_from_xyz_rpy([0.1, -0.2, 0.3], [0.3, -0.2, 1.0])
+    for scale in (1e-12, 1e-6, 0.1, 1.0, 3.0):
+        xi = rng.normal(size=6) * scale
+        np.testing.assert_allclose(exp_step(T, xi), T @ se3_exp(xi), atol=1e-12)
+    np.testing.assert_allclose(exp_step(T, np.zeros(6)), T, atol=0)
+
+
+def test_point_interaction_equals_camera_interaction_matrix(rng: np.random.Generator) -> None:
+    xy = rng.uniform(-0.5, 0.5, (5, 2))
+    Z = rng.uniform(0.2, 3.0, 5)
+    np.testing.assert_allclose(point_interaction(xy, Z), interaction_matrix(xy, Z), rtol=1e-15)
+
+
+def test_solve_task_equals_pseudo_inverse(rng: np.random.Generator) -> None:
+    for shape in ((8, 6), (8, 5), (6, 6), (6, 5), (2, 5)):
+        J = rng.normal(size=shape)
+        e = rng.normal(size=shape[0])
+        x, ratio = solve_task(J, e, 0.0, 1e-9)
+        np.testing.assert_allclose(x, np.linalg.pinv(J) @ e, atol=1e-10)
+        s = np.linalg.svd(J, compute_uv=False)
+        assert ratio <= 1.0 and ratio > 0.1 * s[-1] / s[0]
+    J = rng.normal(size=(8, 6))
+    J[:, 5] = J[:, 4]  # rank 5
+    x, ratio = solve_task(J, rng.normal(size=8), 0.0, 1e-9)
+    assert np.isnan(x).all() and ratio < 1e-9
+    mu = 0.1
+    e = rng.normal(size=8)
+    x, _ = solve_task(J, e, mu, 1e-9)
+    np.testing.assert_allclose(x, np.linalg.solve(J.T @ J + mu**2 * np.eye(6), J.T @ e), atol=1e-12)
+
+
+def test_measure_ideal_equals_project_points(rng: np.random.Generator) -> None:
+    for world in (
+        build_world(load_scenario("thesis-pose1")),
+        build_world(parse_scenario(FREE, source="free")),
+    ):
+        for k in range(20):
+            T = world.T_base_cam_start @ pose_from_xyz_rpy(
+                rng.normal(size=3) * 0.1 * k / 10, rng.normal(size=3) * 0.5 * k / 10
+            )
+            m = measure_ideal(world, T, rng)
+            uv, vis, Z = project_points(
+                world.camera, invert(T) @ world.T_base_object, world.points_obj_m
+            )
+            np.testing.assert_array_equal(m.visible, vis)
+            np.testing.assert_allclose(m.Z_true_m, Z, atol=1e-12)
+            ok = np.isfinite(uv)
+            np.testing.assert_allclose(m.uv_true_px[ok], uv[ok], atol=1e-9)
+
+
+def test_distorted_camera_takes_the_general_path() -> None:
+    text = FREE.replace("[camera]", "[camera]\ndistortion = [-0.2, 0.05, 0.001, -0.001, 0.0]")
+    world = build_world(parse_scenario(text, source="dist"))
+    cam = Camera(cx=319.5, cy=239.5, distortion=np.array([-0.2, 0.05, 0.001, -0.001, 0.0]))
+    assert world.camera.cx == cam.cx and np.array_equal(world.camera.distortion, cam.distortion)
+    T = world.T_base_cam_start
+    m = measure_ideal(world, T, np.random.default_rng(0))
+    uv, _, _ = project_points(cam, invert(T) @ world.T_base_object, world.points_obj_m)
+    np.testing.assert_allclose(m.uv_px, uv, atol=1e-9)
