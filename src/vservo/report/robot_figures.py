@@ -1,10 +1,12 @@
 """Figures of the arm model: workspace, stick figures with DH frames, path tracking.
 
-Each function takes result objects of :mod:`vservo.robots.workspace` /
-:mod:`vservo.robots.tracking` (or an arm and joint vectors), draws with matplotlib's
-object API on the Agg backend (no pyplot state, no window), writes PNG files and returns their
-paths. matplotlib is imported inside the functions. Every axis carries its unit; lengths are
-drawn in metres, angles in degrees, errors in millimetres.
+Each ``build_*`` function takes result objects of :mod:`vservo.robots.workspace` /
+:mod:`vservo.robots.tracking` (or an arm and joint vectors) and returns
+:class:`matplotlib.figure.Figure` objects drawn with the object API on an Agg canvas (no
+pyplot state, no window); :func:`workspace_figure`, :func:`arm_figure` and
+:func:`tracking_figures` write them as PNG files and return the paths. matplotlib is imported
+inside the functions. Every axis carries its unit; lengths are drawn in metres, angles in
+degrees, errors in millimetres.
 """
 
 from __future__ import annotations

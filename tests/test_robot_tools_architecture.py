@@ -1,0 +1,136 @@
+"""docs/architecture.md stays true: its layer table against the package and its imports.
+
+The table (``| layer | modules | ... |``) is parsed from the document; module names are the
+backticked entries of the second column, ``pkg/`` for a whole subpackage and ``pkg/mod`` for
+one module of it. Run-time imports are read from the source with ``ast`` (imports under
+``if TYPE_CHECKING:`` are annotations only and are skipped; imports inside functions count).
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "src" / "vservo"
+DOC = ROOT / "docs" / "architecture.md"
+FIGURES = ROOT / "docs" / "figures"
+
+
+def _layer_table() -> dict[str, int]:
+    """``{"robots/": 1, "hardware/driver": 5, "errors": 0, ...}`` from the document."""
+    layers: dict[str, int] = {}
+    for line in DOC.read_text().splitlines():
+        m = re.match(r"\|\s*(\d+)\s*\|([^|]*)\|", line)
+        if m:
+            for name in re.findall(r"`([^`]+)`", m.group(2)):
+                layers[name] = int(m.group(1))
+    return layers
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PKG).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)  # "" for the package root
+
+
+def _layer_of(module: str, table: dict[str, int]) -> int | None:
+    """Layer of ``robots.dh`` etc.: the most specific table entry that covers it."""
+    if module == "":
+        return max(table.values())  # the package root re-exports lazily from anywhere
+    parts = module.split(".")
+    if len(parts) >= 2 and f"{parts[0]}/{parts[1]}" in table:
+        return table[f"{parts[0]}/{parts[1]}"]
+    if f"{parts[0]}/" in table:
+        return table[f"{parts[0]}/"]
+    if len(parts) == 1:  # a package split over layers (hardware/): its __init__ sits on top
+        split = [v for k, v in table.items() if k.startswith(f"{parts[0]}/")]
+        if split:
+            return max(split)
+    return table.get(parts[0])
+
+
+def _runtime_imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    skip: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            for sub in node.body:
+                for inner in ast.walk(sub):
+                    skip.add(id(inner))
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            if node.module.split(".")[0] == "vservo":
+                for alias in node.names:
+                    full = f"{node.module}.{alias.name}"
+                    # "from vservo.cli import robot_tools" imports the module vservo.cli.robot_tools
+                    sub = PKG.joinpath(*full.split(".")[1:])
+                    out.add(
+                        full if sub.with_suffix(".py").exists() or sub.is_dir() else node.module
+                    )
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.split(".")[0] == "vservo")
+    return {m.split(".", 1)[1] if "." in m else "" for m in out}
+
+
+TABLE = _layer_table()
+SOURCES = sorted(PKG.rglob("*.py"))
+
+
+def test_the_table_has_the_planned_layers():
+    assert TABLE, "no layer table found in docs/architecture.md"
+    assert TABLE["errors"] == 0 and TABLE["geometry"] == 0
+    assert TABLE["robots/"] < TABLE["control/"] < TABLE["sim/"] < TABLE["report/"] < TABLE["cli/"]
+
+
+def test_every_subpackage_and_top_level_module_is_in_the_table():
+    missing = []
+    for p in sorted(PKG.iterdir()):
+        if p.name.startswith(("_", ".")) and p.name != "__main__.py":
+            continue
+        if p.is_dir() and (p / "__init__.py").exists():
+            if f"{p.name}/" not in TABLE and not any(k.startswith(f"{p.name}/") for k in TABLE):
+                missing.append(f"{p.name}/")
+        elif p.suffix == ".py" and p.stem not in TABLE:
+            missing.append(p.stem)
+    assert not missing, f"docs/architecture.md does not place {missing} in a layer"
+
+
+def test_every_module_the_table_names_exists():
+    for name in TABLE:
+        target = PKG / name.rstrip("/")
+        assert target.with_suffix(".py").exists() or target.is_dir(), (
+            f"docs/architecture.md names {name!r}, which is not in src/vservo"
+        )
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(PKG)))
+def test_imports_point_down_the_layers(path):
+    own = _layer_of(_module_name(path), TABLE)
+    if own is None:
+        pytest.fail(f"{path.relative_to(PKG)} is in no layer of docs/architecture.md")
+    upward = []
+    for mod in _runtime_imports(path):
+        layer = _layer_of(mod, TABLE)
+        if layer is not None and layer > own:
+            upward.append(f"vservo.{mod} (layer {layer})")
+    assert not upward, (
+        f"{path.relative_to(PKG)} (layer {own}) imports from a higher layer: {upward}; "
+        "move the code or update docs/architecture.md"
+    )
+
+
+def test_figures_have_their_sources_beside_them():
+    for png in FIGURES.glob("*.png"):
+        assert png.with_suffix(".dot").exists(), f"{png.name} has no .dot source beside it"
+    text = DOC.read_text()
+    for ref in re.findall(r"\(figures/([^)]+)\)", text):
+        assert (FIGURES / ref).exists(), f"docs/architecture.md links a missing figures/{ref}"
