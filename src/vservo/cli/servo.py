@@ -170,7 +170,8 @@ def _out_stream(args: argparse.Namespace) -> TextIO:
 def cmd_simulate(args: argparse.Namespace) -> int:
     (result,) = run_controllers(args.scenario, [args.controller], _overrides(args))
     out = _out_stream(args)
-    print(format_summary(result, thesis_times().get(args.controller)), file=out)
+    thesis = thesis_times().get(args.controller) if result.scenario.startswith("thesis-") else None
+    print(format_summary(result, thesis), file=out)
     if args.plots:
         from vservo.report.servo_figures import plot_run
 
@@ -191,7 +192,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:
         names = list(available_controllers())
     results = run_controllers(args.scenario, names, _overrides(args))
-    thesis = thesis_times()
+    # The thesis's times belong to its own scenarios; others get an empty column.
+    thesis = thesis_times() if results[0].scenario.startswith("thesis-") else {}
     from vservo.report.servo_tables import comparison_rows, format_table
 
     out = _out_stream(args)
