@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vservo.camera import Camera, project_points
-from vservo.errors import CalibrationError
+from vservo.errors import CalibrationError, UnreachableError
 from vservo.geometry import (
     invert,
     pose_from_xyz_rpy,
@@ -234,26 +234,45 @@ def test_handeye_data_file_with_joints_and_images(tmp_path: Path) -> None:
     X = pose_from_xyz_rpy([0.005, -0.01, 0.03], np.radians([0.0, 0.0, 90.0]))
     pattern, square_m = (9, 6), 0.018
     P = checkerboard_points(pattern, square_m)
-    q0 = np.array([0.0, 20.0, -70.0, -40.0, 0.0])
-    # The board 0.35 m in front of the camera at q0, centred in the image.
-    T_cam_board0 = pose_from_xyz_rpy(np.array([0.0, 0.0, 0.35]) - P.mean(axis=0), [0.0, 0.0, 0.0])
-    T_base_board = arm.fk(np.radians(q0)) @ X @ T_cam_board0
+    q0 = np.radians([0.0, 20.0, -70.0, -40.0, 0.0])
+    # The board lies on the table printed side up: its z axis points down, into the table.
+    T_base_board = pose_from_xyz_rpy([0.0, 0.3, 0.0], [np.pi, 0.0, 0.0])
+    T_base_board[:3, 3] -= T_base_board[:3, :3] @ P.mean(axis=0)
+    centre = T_base_board[:3, :3] @ P.mean(axis=0) + T_base_board[:3, 3]
     lines = ['robot = "rv-m1"', 'camera = "camera.toml"', "pattern = [9, 6]", "square_mm = 18.0"]
     truth = []
-    qs: list[list[float]] = []
-    while len(qs) < 8:  # stations that see the whole board, with varied rotations
-        q = q0 + rng.uniform(-1, 1, 5) * np.array([6.0, 4.0, 4.0, 10.0, 90.0])
-        Tc = invert(X) @ invert(arm.fk(np.radians(q))) @ T_base_board
+    n = 0
+    while n < 8:  # look at the board from around it; IK projects onto what the arm reaches
+        el, az, roll = (
+            rng.uniform(0.95, 1.57),
+            rng.uniform(-np.pi, np.pi),
+            rng.uniform(-np.pi, np.pi),
+        )
+        eye = centre + 0.33 * np.array(
+            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+        )
+        z = (centre - eye) / np.linalg.norm(centre - eye)
+        x = np.cross([np.cos(roll), np.sin(roll), 0.0], z)
+        x /= np.linalg.norm(x)
+        T_look = np.eye(4)
+        T_look[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+        T_look[:3, 3] = eye
+        try:
+            q = arm.ik(T_look @ invert(X), q_near=q0).q
+        except UnreachableError:
+            continue
+        q_deg = np.round(np.degrees(q), 3)
+        Tc = invert(X) @ invert(arm.fk(np.radians(q_deg))) @ T_base_board
         uv, vis, _ = project_points(camera, Tc, P)
         if not (
             vis.all() and (uv >= 20).all() and (uv[:, 0] < 620).all() and (uv[:, 1] < 460).all()
         ):
             continue
         img = render_checkerboard(camera, Tc, pattern, square_m, noise_sigma=1.0, rng=rng)
-        cv2.imwrite(str(tmp_path / f"st{len(qs)}.png"), img)
-        lines += ["[[station]]", f"q_deg = {np.round(q, 3).tolist()}", f'image = "st{len(qs)}.png"']
-        qs.append(np.round(q, 3).tolist())
-        truth.append(invert(X) @ invert(arm.fk(np.radians(qs[-1]))) @ T_base_board)
+        cv2.imwrite(str(tmp_path / f"st{n}.png"), img)
+        lines += ["[[station]]", f"q_deg = {q_deg.tolist()}", f'image = "st{n}.png"']
+        truth.append(Tc)
+        n += 1
     # One more station given by poses instead.
     q_extra = np.radians(q0)
     xyz, rpy = xyz_rpy_from_pose(arm.fk(q_extra))
@@ -273,3 +292,19 @@ def test_handeye_data_file_with_joints_and_images(tmp_path: Path) -> None:
     E = invert(X) @ res.T_flange_cam
     assert math.degrees(math.acos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))) < HANDEYE_ROT_DEG
     assert 1000 * np.linalg.norm(E[:3, 3]) < HANDEYE_TRANS_MM
+
+
+@pytest.mark.parametrize("turn_deg", [0, 90, 180, 270])
+@pytest.mark.parametrize("detector", ["sb", "classic"])
+def test_corner_order_is_the_board_frame_at_any_in_plane_turn(turn_deg: int, detector: str) -> None:
+    """Corner 0 is always the board's origin, whichever way round OpenCV found the board."""
+    P = checkerboard_points(PATTERN, SQUARE_M)
+    R = rotz(math.radians(turn_deg + 7)) @ rotx(0.2)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.array([0.0, 0.0, 0.5]) - R @ P.mean(axis=0)
+    img = render_checkerboard(TRUE_CAMERA, T, PATTERN, SQUARE_M)
+    found = find_board_corners(img, PATTERN, detector=detector)
+    assert found is not None
+    uv, _, _ = project_points(TRUE_CAMERA, T, P)
+    assert np.max(np.linalg.norm(found - uv, axis=1)) < 0.3

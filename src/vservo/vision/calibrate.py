@@ -84,23 +84,38 @@ def _grey(image: ArrayLike) -> NDArray[np.uint8]:
 
 
 def _orient(grey: NDArray[np.uint8], corners: Array, pattern: tuple[int, int]) -> Array:
-    """Reorder so that corner 0 is next to the black corner square (``cols + rows`` odd)."""
+    """Reorder the corners into the board's own frame (right-handed, corner 0 at the black corner).
+
+    First the handedness (see below); then, when ``cols + rows`` is odd, the square between the first four corners, ``(0, 0), (1, 0), (0, 1), (1, 1)``, is black in
+    that orientation and the square between the last four white; a board found the other way
+    round (rotated 180 degrees) has them swapped, and its corner list is reversed.
+    """
     cols, rows = pattern
+    c = corners.reshape(rows, cols, 2)
+    # Handedness: the board frame has z into the board (away from the camera that sees its
+    # printed side, OpenCV's convention), so its x (along a row) turns to its y (down the
+    # columns) clockwise on the screen (u right, v down) and the 2-D cross product of their
+    # images is positive. OpenCV may list the rows the other way round (a mirror image).
+    ex = c[0, -1] - c[0, 0]
+    ey = c[-1, 0] - c[0, 0]
+    if ex[0] * ey[1] - ex[1] * ey[0] < 0:
+        c = c[::-1].copy()
+        corners = c.reshape(-1, 2)
     if (cols + rows) % 2 == 0:
         return corners
-    c = corners.reshape(rows, cols, 2)
+    h, w = grey.shape
 
-    def outside_square(p0: Array, pu: Array, pv: Array) -> float:
-        q = p0 - 0.5 * (pu - p0) - 0.5 * (pv - p0)
-        u = round(float(q[0]))
-        v = round(float(q[1]))
-        h, w = grey.shape
-        if not (0 <= u < w and 0 <= v < h):
+    def cell_mean(quad: Array) -> float:
+        q = quad.reshape(-1, 2).mean(axis=0)
+        u, v = round(float(q[0])), round(float(q[1]))
+        u0, u1 = max(0, u - 1), min(w, u + 2)
+        v0, v1 = max(0, v - 1), min(h, v + 2)
+        if u0 >= u1 or v0 >= v1:
             return math.nan
-        return float(grey[v, u])
+        return float(grey[v0:v1, u0:u1].mean())
 
-    first = outside_square(c[0, 0], c[0, 1], c[1, 0])
-    last = outside_square(c[-1, -1], c[-1, -2], c[-2, -1])
+    first = cell_mean(c[:2, :2])
+    last = cell_mean(c[-2:, -2:])
     if math.isfinite(first) and math.isfinite(last) and first > last:
         return corners[::-1].copy()
     return corners

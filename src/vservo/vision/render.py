@@ -176,10 +176,11 @@ class PlaneMap:
 
     X: Any
     Y: Any
-    valid: NDArray[np.bool_]
+    valid: Any
     key: tuple[Any, ...]
     R: Array
     t: Array
+    shape: tuple[int, int]
 
     def window(self, sl: tuple[slice, slice]) -> tuple[Array, Array, NDArray[np.bool_]]:
         """``(X, Y, valid)`` in float64 on the window ``sl`` (two slices)."""
@@ -189,7 +190,7 @@ class PlaneMap:
 
     def jacobian(self, sl: tuple[slice, slice]) -> tuple[Array, Array, Array, Array]:
         """``(dX/du, dX/dv, dY/du, dY/dv)`` (m/px) on the window ``sl``, central differences."""
-        h, w = self.valid.shape
+        h, w = self.shape
         v0, v1 = max(0, sl[0].start - 1), min(h, sl[0].stop + 1)
         u0, u1 = max(0, sl[1].start - 1), min(w, sl[1].stop + 1)
         inner = (
@@ -205,14 +206,60 @@ class PlaneMap:
         return dXdu[inner], dXdv[inner], dYdu[inner], dYdv[inner]
 
 
-def plane_map(camera: Camera, T_cam_obj: ArrayLike, *, precise: bool = True) -> PlaneMap:
-    """Intersect every pixel's ray with the object's z = 0 plane (see :class:`PlaneMap`)."""
+def plane_map(
+    camera: Camera, T_cam_obj: ArrayLike, *, precise: bool = True, full: bool = True
+) -> PlaneMap:
+    """Intersect every pixel's ray with the object's z = 0 plane (see :class:`PlaneMap`).
+
+    ``full=False`` skips the whole-image map (``X``, ``Y``, ``valid`` are then None) for
+    callers that only use :meth:`PlaneMap.window`.
+    """
     T = check_transform(T_cam_obj, "T_cam_obj")
     key = _camera_key(camera)
-    x, y = _ray_map(key) if precise else _ray_map32(key)
     R, t = T[:3, :3].copy(), T[:3, 3].copy()
+    shape = (camera.height_px, camera.width_px)
+    if not full:
+        return PlaneMap(None, None, None, key, R, t, shape)
+    x, y = _ray_map(key) if precise else _ray_map32(key)
     X, Y, valid = _plane_xy(x, y, R, t)
-    return PlaneMap(X, Y, valid, key, R, t)
+    return PlaneMap(X, Y, valid, key, R, t, shape)
+
+
+#: Samples per plate edge of the polygon fast path.
+POLYGON_EDGE_SAMPLES = 48
+#: Sub-pixel bits of ``cv2.fillPoly`` in the polygon fast path.
+POLYGON_SHIFT = 4
+
+
+def _plate_polygon(camera: Camera, T: Array, half_w: float, half_h: float) -> Array | None:
+    """The plate's outline (M, 2, px) when it can be drawn as a polygon, else None.
+
+    Safe when every outline point is in front of the camera and within the radius where the
+    radial distortion is still monotonic (beyond it the model folds back).
+    """
+    s = np.linspace(-1.0, 1.0, POLYGON_EDGE_SAMPLES, endpoint=False)
+    one = np.ones_like(s)
+    edges = [
+        np.stack([s * half_w, -half_h * one], axis=1),
+        np.stack([half_w * one, s * half_h], axis=1),
+        np.stack([-s * half_w, half_h * one], axis=1),
+        np.stack([-half_w * one, -s * half_h], axis=1),
+    ]
+    P = np.concatenate([np.column_stack([e, np.zeros(len(e))]) for e in edges])
+    Pc = P @ T[:3, :3].T + T[:3, 3]
+    if np.any(Pc[:, 2] <= 1e-3):
+        return None
+    xy = Pc[:, :2] / Pc[:, 2:3]
+    if camera.has_distortion:
+        k1, k2, _, _, k3 = camera.distortion
+        r = np.linspace(0.0, float(np.sqrt(np.max(np.sum(xy * xy, axis=1)))), 64)
+        r2 = r * r
+        if np.any(1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2 + 7.0 * k3 * r2**3 <= 0.05):
+            return None
+    uv, _, _ = project_points(camera, T, P)
+    if not np.all(np.isfinite(uv)) or np.max(np.abs(uv)) > 2.0e4:
+        return None
+    return uv
 
 
 def _coverage(
@@ -298,23 +345,34 @@ def _circle_window(
 
 
 def _finish(img: Any, options: RenderOptions, rng: np.random.Generator | None) -> Image:
+    """Blur, brightness, noise on a uint8 image (OpenCV saturating arithmetic)."""
     if options.blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), sigmaX=options.blur_sigma_px)
     if options.brightness_gain != 1.0 or options.brightness_offset != 0.0:
-        img = img * np.float32(options.brightness_gain) + np.float32(options.brightness_offset)
+        img = cv2.addWeighted(img, options.brightness_gain, img, 0.0, options.brightness_offset)
     if options.noise_sigma > 0:
         if rng is None:
             raise InputError("render: noise_sigma > 0 needs a random generator (rng=...)")
-        img = img + np.float32(options.noise_sigma) * rng.standard_normal(
-            img.shape, dtype=np.float32
-        )
+        # OpenCV's normal generator is ~5x faster than numpy's on a full frame; it is seeded
+        # from ``rng`` so the image is a function of the caller's generator alone.
+        noise = np.empty(img.shape, dtype=np.float32)
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        sigma = float(options.noise_sigma)
+        cv2.randn(noise, np.zeros(3), np.full(3, sigma))
+        img = cv2.add(img, noise, dtype=cv2.CV_8U)
+    return np.asarray(img, dtype=np.uint8)
+
+
+def _to_uint8(img: Any) -> Image:
     return np.clip(img + np.float32(0.5), 0, 255).astype(np.uint8)
 
 
-def _blend(img: NDArray[np.float32], cov: Array, bgr: tuple[int, int, int]) -> None:
+def _blend(img8: Image, cov: Array, bgr: tuple[int, int, int]) -> None:
+    """Blend colour ``bgr`` with coverage ``cov`` into the uint8 window ``img8`` in place."""
     c = cov.astype(np.float32)[..., None]
-    img *= 1.0 - c
-    img += c * np.asarray(bgr, dtype=np.float32)
+    win = img8.astype(np.float32)
+    win += c * (np.asarray(bgr, dtype=np.float32) - win)
+    img8[...] = _to_uint8(win)
 
 
 # --------------------------------------------------------------------------- target
@@ -352,15 +410,25 @@ def render_target(
     points = np.asarray(target.points_m, dtype=float)
     if np.any(np.abs(points[:, 2]) > 1e-12):
         raise InputError("render: the target's points must lie on its z = 0 plane")
-    pm = plane_map(camera, T, precise=False)
-
     half_w, half_h = 0.5 * float(target.plate_size_m[0]), 0.5 * float(target.plate_size_m[1])
-    inside, band, cov = _rect_coverage(pm, 0.0, 0.0, half_w, half_h)
     plate = np.asarray(opts.plate_bgr, dtype=np.float32)
     background = np.asarray(opts.background_bgr, dtype=np.float32)
-    img = np.where(inside[..., None], plate, background)
-    c = cov.astype(np.float32)[:, None]
-    img[band] = (1.0 - c) * np.asarray(opts.background_bgr, dtype=np.float32) + c * plate
+    outline = _plate_polygon(camera, T, half_w, half_h)
+    if outline is not None:
+        # Fast path: the plate's (densely sampled, distorted) outline filled by OpenCV with
+        # anti-aliased edges; the plate's edge does not touch the circles' centroids.
+        pm = plane_map(camera, T, full=False)
+        img = np.empty((camera.height_px, camera.width_px, 3), np.uint8)
+        img[:] = np.asarray(opts.background_bgr, dtype=np.uint8)
+        pts = np.round(outline * (1 << POLYGON_SHIFT)).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(img, [pts], opts.plate_bgr, lineType=cv2.LINE_AA, shift=POLYGON_SHIFT)
+    else:
+        pm = plane_map(camera, T, precise=False)
+        inside, band, cov = _rect_coverage(pm, 0.0, 0.0, half_w, half_h)
+        imgf = np.where(inside[..., None], plate, background)
+        c = cov.astype(np.float32)[:, None]
+        imgf[band] = (1.0 - c) * background + c * plate
+        img = _to_uint8(imgf)
 
     radius = float(target.circle_radius_m)
     for centre, color in zip(points, target.colors, strict=True):
@@ -508,6 +576,6 @@ def render_checkerboard(
     sheet = rect_cov(0.5 * (x1 - x0) + m, 0.5 * (y1 - y0) + m)
     grey = 128.0 * (1.0 - sheet) + 245.0 * sheet
     value = grey * (1.0 - squares) + squares * (20.0 + 225.0 * checker)
-    img = np.repeat(value.astype(np.float32)[..., None], 3, axis=2)
+    img = np.repeat(_to_uint8(value)[..., None], 3, axis=2)
     opts = RenderOptions(blur_sigma_px=blur_sigma_px, noise_sigma=noise_sigma)
     return _finish(img, opts, rng)
