@@ -230,8 +230,8 @@ def test_hardware_fault_mid_move_faults_the_driver(
     emu: MovemasterEmulator, driver: MovemasterDriver
 ) -> None:
     driver.home()
-    emu.model.time_scale = 0.3  # a slow move (about 1.5 s) to fault in the middle
-    timer = later(0.15, emu.inject_hardware_fault)
+    emu.model.time_scale = 0.1  # a slow move (about 0.8 s) to fault in the middle
+    timer = later(0.1, emu.inject_hardware_fault)
     with pytest.raises(RobotError, match=r"error mode I \(hardware\).*faulted"):
         driver.move_joints(deg(90, 0, -10, 0, 0), speed_level=0)
     timer.join()
@@ -304,8 +304,8 @@ def test_garbled_where_reply_faults_the_driver(
 
 def test_connection_dropped_mid_move(emu: MovemasterEmulator, driver: MovemasterDriver) -> None:
     driver.home()
-    emu.model.time_scale = 0.1  # a move of about 0.75 s, dropped after 0.05 s
-    timer = later(0.05, emu.drop_connection)
+    emu.model.time_scale = 0.05  # a move of about 0.4 s, dropped after 0.04 s
+    timer = later(0.04, emu.drop_connection)
     with pytest.raises(RobotCommError, match="faulted"):
         driver.move_joints(deg(90, 0, -10, 0, 0), speed_level=0)
     timer.join()

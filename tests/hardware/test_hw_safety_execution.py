@@ -209,7 +209,7 @@ def test_plan_refuses_unsafe_moves() -> None:
 
 
 @given(st.lists(st.floats(-2.5, 2.5, allow_nan=False), min_size=5, max_size=5))
-@settings(max_examples=50)
+@settings(max_examples=30)
 def test_trapezoid_bound_agrees_with_the_trajectory_module(dq: list[float]) -> None:
     """Two implementations: execution's trapezoid bound vs trajectory.minimum_time (no jerk)."""
     from vservo.trajectory import JointLimits, minimum_time

@@ -95,7 +95,10 @@ def _add_port_options(p: argparse.ArgumentParser) -> None:
         help="serial port or pyserial URL: /dev/ttyUSB0, COM3, socket://HOST:PORT, loop://",
     )
     _add_robot(p)
-    g = p.add_argument_group("serial settings (the drive unit's switches decide)")
+    _add_serial_options(p.add_argument_group("serial settings (the drive unit's switches decide)"))
+
+
+def _add_serial_options(g: Any) -> None:
     g.add_argument("--baud", type=int, default=9600, help="baud rate, bit/s (default 9600)")
     g.add_argument("--bytesize", type=int, choices=(7, 8), default=7, help="data bits (default 7)")
     g.add_argument("--parity", choices=("E", "O", "N"), default="E", help="parity (default E)")
@@ -346,6 +349,71 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     em.set_defaults(handler=cmd_emulate)
 
+    rn = sub.add_parser(
+        "run",
+        help="a visual-servoing experiment on the drive unit (or the emulator): image, plan, move",
+        description=(
+            "Home (RS, NT, TL, OG), move to the scenario's start joints, then: take an image, "
+            "detect the circles, stop below the scenario's tolerance (px), else ask the "
+            "controller and realise its command with one checked MJ move; repeat. Writes "
+            "images/, commands.txt and report.json to --out. --port emulator runs an "
+            "in-process emulator; --camera render renders the scenario's target at the arm's "
+            "true joints (no hardware at all). Exit code 0 converged, 1 not (or a refusal or "
+            "link error), 2 bad input."
+        ),
+    )
+    rn.add_argument(
+        "--port",
+        required=True,
+        metavar="URL|emulator",
+        help="serial port or pyserial URL, or 'emulator' for an in-process emulator",
+    )
+    rn.add_argument(
+        "--camera",
+        required=True,
+        metavar="SOURCE|render",
+        help="webcam index, video file or image folder (size must match the scenario's "
+        "camera, px), or 'render' for the simulated camera",
+    )
+    rn.add_argument(
+        "--scenario", required=True, help="scenario file or built-in name (e.g. thesis-pose1)"
+    )
+    rn.add_argument("--controller", default="nmt", help="nmt (default), fast, ibvs, pbvs, hvs, ...")
+    rn.add_argument(
+        "--out",
+        default="out/run",
+        metavar="RUNDIR",
+        help="folder for images, commands and report.json",
+    )
+    rn.add_argument(
+        "--start-speed-level",
+        type=_level,
+        default=5,
+        help="SP level of the move to the start (0..9)",
+    )
+    rn.add_argument("--max-steps", type=int, default=200, help="largest number of images (count)")
+    rn.add_argument(
+        "--max-time-s",
+        type=_positive,
+        help="stop after this wall time, s (default: the scenario's)",
+    )
+    rn.add_argument(
+        "--time-scale",
+        type=_positive,
+        default=1.0,
+        help="with --port emulator: multiply every move's duration (dimensionless)",
+    )
+    g = rn.add_argument_group("serial settings (the drive unit's switches decide)")
+    _add_serial_options(g)
+    rn.add_argument(
+        "--waist-sign",
+        type=int,
+        choices=(-1, 1),
+        default=-1,
+        help="unit waist = SIGN x vservo waist (dimensionless; default -1)",
+    )
+    rn.set_defaults(handler=cmd_run)
+
 
 def cmd_move(args: argparse.Namespace) -> int:
     from vservo.hardware.safety import SafetyLimits, check_joint_target, check_speed_level
@@ -447,3 +515,84 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         n = len(emu.log)
     print(f"emulator stopped after {n} command(s)", file=sys.stderr)
     return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from vservo.hardware.emulator import MovemasterEmulator
+    from vservo.hardware.experiment import RenderedCamera, run_experiment
+    from vservo.scenario import load_scenario
+    from vservo.sim.world import build_world
+
+    scenario = load_scenario(args.scenario)
+    arm = scenario.arm
+    if arm.dof != 5:
+        raise InputError(f"scenario {scenario.name}: the drive unit drives a 5-joint arm")
+    if args.max_steps < 1:
+        raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create the run folder: {exc.strerror}") from None
+    emu = None
+    port = args.port
+    if args.port == "emulator":
+        from vservo.hardware.protocol import UnitConvention
+
+        emu = MovemasterEmulator(
+            arm,
+            convention=UnitConvention(waist_sign=args.waist_sign),
+            time_scale=args.time_scale,
+            log_path=out / "emulator_log.txt",
+        )
+        emu.start_tcp()
+        port = emu.url
+    args.port = port
+    try:
+        driver = _driver(args, arm)
+        with driver:
+            if args.camera == "render":
+                world = build_world(scenario)
+                joints = emu.joints_rad if emu is not None else (lambda: driver.q_rad)
+                camera: Any = RenderedCamera(world, joints, scenario.target)
+            else:
+                from vservo.hardware.capture import open_capture
+
+                camera = open_capture(
+                    args.camera,
+                    width_px=scenario.camera.width_px,
+                    height_px=scenario.camera.height_px,
+                )
+            try:
+                result = run_experiment(
+                    driver,
+                    camera,
+                    scenario,
+                    controller=args.controller,
+                    out_dir=out,
+                    start_speed_level=args.start_speed_level,
+                    max_steps=args.max_steps,
+                    max_time_s=args.max_time_s,
+                )
+            finally:
+                close = getattr(camera, "close", None)
+                if close is not None:
+                    close()
+    finally:
+        if emu is not None:
+            emu.stop()
+    print(f"{scenario.name} / {result.controller}: {result.status} ({result.message})")
+    for i, st in enumerate(result.steps):
+        line = f"  image {i}: t {st.t_s:7.3f} s, error {st.error_px:9.3f} px"
+        if st.move is not None:
+            p = st.move.plan
+            line += (
+                f", {st.command} -> SP {p.speed_level}, planned {p.plan_duration_s:.3f} s, "
+                f"predicted {p.predicted_duration_s:.3f} s, measured {st.move.measured_duration_s:.3f} s"
+            )
+        print(line)
+    conv = "-" if result.convergence_time_s is None else f"{result.convergence_time_s:.3f} s"
+    print(
+        f"final pixel error {result.final_error_px:.3f} px; convergence time {conv}; run folder {out}"
+    )
+    return 0 if result.status == "converged" else 1

@@ -312,6 +312,8 @@ class MovemasterDriver:
         self._fault: str | None = None
         self._use_cts = False
         self._tool_length_m = self.settings.tool_length_m
+        self._t0 = time.monotonic()
+        self._transcript: list[tuple[float, str, str]] = []
 
     # ------------------------------------------------------------------ connection
     def open(self) -> MovemasterDriver:
@@ -397,6 +399,11 @@ class MovemasterDriver:
         return self._state
 
     @property
+    def transcript(self) -> tuple[tuple[float, str, str], ...]:
+        """Every line written (``"->"``) and read (``"<-"``), with seconds since construction."""
+        return tuple(self._transcript)
+
+    @property
     def fault_reason(self) -> str | None:
         """Why the driver is faulted (None otherwise)."""
         return self._fault
@@ -439,6 +446,7 @@ class MovemasterDriver:
         self._require_open(command)
         data = frame(command)
         log.debug("-> %r", data)
+        self._transcript.append((time.monotonic() - self._t0, "->", command))
         try:
             self._ser.write(data)
             self._ser.flush()
@@ -452,6 +460,9 @@ class MovemasterDriver:
         except (serial.SerialException, OSError) as exc:
             raise self._comm_error(f"reading the reply to {command!r} failed: {exc}") from None
         log.debug("<- %r", raw)
+        self._transcript.append(
+            (time.monotonic() - self._t0, "<-", raw.decode("ascii", "replace").rstrip())
+        )
         if not raw.endswith(b"\n"):
             what = f"got only {raw!r}" if raw else "got nothing"
             raise self._comm_error(f"no reply to {command!r} within {timeout_s:g} s ({what})")

@@ -134,6 +134,7 @@ def minimum_time_trapezoid(dq_rad: ArrayLike, qd_max: ArrayLike, qdd_max: ArrayL
     dq = np.abs(np.asarray(dq_rad, dtype=float).reshape(-1))
     v = np.asarray(qd_max, dtype=float).reshape(-1)
     a = np.asarray(qdd_max, dtype=float).reshape(-1)
+    dq = np.where(dq > MOVING_EPS_RAD, dq, 0.0)  # below MOVING_EPS_RAD: not moving
     return max(
         (trapezoid_duration(d, vi, ai) for d, vi, ai in zip(dq, v, a, strict=True)), default=0.0
     )
