@@ -8,6 +8,7 @@ Dependencies point one way inside this package::
     driver    (pyserial; uses the three above)
     emulator  (threads + sockets; uses protocol and execution)
     capture   (OpenCV camera / video / image-folder capture)
+    experiment (vservo run: the controllers of vservo.control through the driver)
 
 Nothing here opens a port, a socket or a camera at import time. See ``docs/robot-link.md``.
 """

@@ -19,9 +19,9 @@ simulator uses:
 4. ``None`` from the controller (look-then-move done) ends the run with the last image's
    error (status ``stopped``).
 
-The drive unit executes each command as a rest-to-rest move, so a closed-loop law becomes a
-sequence of short moves, and ``fast``'s re-targeted trajectory becomes an iterated
-look-then-move. Times are wall-clock. Images come from any :class:`ImageSource`: a
+The drive unit executes each command as a rest-to-rest move, so a closed-loop law (and
+``fast``'s online trajectory, which arrives as joint velocities) becomes a sequence of short
+moves; the part of a step below the unit's 0.1 deg resolution is carried to the next one. Times are wall-clock. Images come from any :class:`ImageSource`: a
 :class:`~vservo.hardware.capture.Capture` (webcam, video, image folder) or a
 :class:`RenderedCamera`, which renders the scenario's true target at the arm's true joints (the
 emulator's), so that everything runs end to end with no hardware.
