@@ -10,12 +10,19 @@ acceleration (and jerk) limits, recomputed every period (ruckig's online mode). 
 
 1. from the first image, NMT's look-then-move goal (PnP against the taught goal view, the
    believed hand-eye, IK with the 5-DOF projection): the first motion *is* NMT's;
-2. once the motion is within ``switch_time_s`` of its target (the camera is then near the
-   goal, where the image Jacobian is a good model), every image gives a Gauss-Newton goal on
-   the pixel error, ``q_image + (J^T J + mu^2 I)^-1 J^T (s* - s)`` with
-   ``J = L_px(s, Z*) cV_f fJ(q)`` the (2N, n) image Jacobian of the believed model. The
-   target takes it whole while the pixel error is above ``average_below_px``, and a fraction
-   ``target_gain`` of it below (an exponential average of the noise).
+2. while the motion is more than ``switch_time_s`` from its target, each image gives a new
+   look-then-move goal, blended in with weight ``replan_gain`` (its error is the model error
+   times the *remaining* displacement, so it improves on the way; the small weight averages
+   the PnP noise);
+3. near the target (the camera is then near the goal, where the image Jacobian is a good
+   model), each image gives a Gauss-Newton goal on the pixel error,
+   ``q_image + (J^T J + mu^2 I)^-1 J^T (s* - s)`` with ``J = L_px(s, Z*) cV_f fJ(q)`` the
+   (2N, n) image Jacobian of the believed model. Its weight comes from the innovation
+   ``nu = e + J (q_T - q_image)``, the error the linear model predicts at the current
+   target: above ``average_below_px`` it is taken in proportion ``1 - R / |nu|^2``, ``R``
+   being what the estimate's own error explains (pixel noise ``estimate_noise_px``,
+   linearisation ``linearisation_per_px * |e|^2``); below, the estimates are averaged (a
+   running mean with the floor ``target_gain``).
 
 The Gauss-Newton goal is used near the goal instead of a second look-then-move because it is
 well conditioned in pixels: a PnP pose of a small planar target is uncertain in tilt, which a
@@ -69,7 +76,7 @@ from vservo.vision.pose import estimate_pose
 
 Array = NDArray[np.float64]
 
-#: Weight of a new Gauss-Newton goal once the pixel error is below ``average_below_px``.
+#: Floor of the running-mean weight of Gauss-Newton goals (innovation below average_below_px).
 DEFAULT_TARGET_GAIN = 0.1
 #: The closed-loop corrections start when the motion is this close (s) to its target.
 DEFAULT_SWITCH_TIME_S = 0.15
@@ -152,8 +159,9 @@ class FastArmLaw:
         (4, 4) the goal view; default: PnP of ``uv_desired_px`` with ``camera``.
     Z_desired_m:
         (N,) believed depths of the points at the goal (m); default from ``T_camd_obj``.
-    target_gain, switch_time_s, gn_damping, average_below_px:
-        See the module constants.
+    target_gain, switch_time_s, gn_damping, average_below_px, estimate_noise_px,
+    linearisation_per_px, replan_gain:
+        See the module constants and the module docstring.
     limits:
         Joint limits of the motion; default the arm's own.
     """
@@ -423,7 +431,8 @@ class FastController(BaseController):
     """The fast scheme in the simulator (``--controller fast``).
 
     Options (``ServoOptions.extra``, all optional): ``target_gain``, ``switch_time_s``,
-    ``gn_damping``, ``average_below_px`` (arm), ``final_gain`` (free camera). The first
+    ``gn_damping``, ``average_below_px``, ``estimate_noise_px``, ``linearisation_per_px``,
+    ``replan_gain`` (arm), ``final_gain`` (free camera). The first
     command is delayed by the vision latency, as NMT's (:func:`vservo.control.nmt.latency_s`);
     later images are assumed processed within a period (a pipelined camera).
     """
