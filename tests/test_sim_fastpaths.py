@@ -85,3 +85,19 @@ def test_distorted_camera_takes_the_general_path() -> None:
     m = measure_ideal(world, T, np.random.default_rng(0))
     uv, _, _ = project_points(cam, invert(T) @ world.T_base_object, world.points_obj_m)
     np.testing.assert_allclose(m.uv_px, uv, atol=1e-9)
+
+
+def test_near_singular_task_is_damped_not_blown_up(rng: np.random.Generator) -> None:
+    """Between rank loss (rcond) and DLS_RATIO the solve is damped (bounded joint rates)."""
+    from vservo.sim.run import DLS_MAX, DLS_RATIO
+
+    U, _ = np.linalg.qr(rng.normal(size=(8, 5)))
+    V, _ = np.linalg.qr(rng.normal(size=(5, 5)))
+    s = np.array([5.0, 3.0, 1.0, 0.5, 5.0 * 1e-7])  # ratio 1e-7: inside the damped region
+    J = U @ np.diag(s) @ V.T
+    e = U @ np.ones(5)
+    x, ratio = solve_task(J, e, 0.0, 1e-9)
+    assert ratio == np.float64(s[-1] / s[0]) or abs(ratio - 1e-7) < 1e-12
+    mu2 = (1.0 - (ratio / DLS_RATIO) ** 2) * (DLS_MAX * s[0]) ** 2
+    np.testing.assert_allclose(x, V @ (s / (s * s + mu2)), rtol=1e-8)
+    assert np.linalg.norm(x) < 1e-3 * np.linalg.norm(np.linalg.pinv(J) @ e)

@@ -135,17 +135,38 @@ def _lapack() -> Any:
     return _LAPACK
 
 
-def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array, float]:
-    """``x = J^+ e`` (pseudo-inverse) or the damped least squares with ``damping`` mu.
+#: Below this ``sigma_min / sigma_max`` the pseudo-inverse is damped automatically
+#: (variable damped least squares, Nakamura & Hanafusa 1986; Chiaverini 1997).
+DLS_RATIO = 1e-5
+#: Largest automatic damping, relative to ``sigma_max`` (reached when J loses rank).
+DLS_MAX = 0.05
 
-    Returns ``(x, ratio)`` with ``ratio`` the ``sigma_min / sigma_max`` of J (on the fast path
-    the estimate ``sqrt(rcond_1(J^T J))``; ``inf`` when damped). ``x`` is NaN when
-    ``ratio < rcond`` without damping (the caller reports ``singular``).
+
+def solve_task(
+    J: Array,
+    e: Array,
+    damping: float,
+    rcond: float,
+    *,
+    dls_ratio: float = DLS_RATIO,
+    dls_max: float = DLS_MAX,
+) -> tuple[Array, float]:
+    """``x = J^+ e`` with damped least squares near singularities, or constant damping mu.
+
+    * ``damping`` mu > 0: ``x = (J^T J + mu^2 I)^-1 J^T e`` (or ``J^T (J J^T + mu^2 I)^-1 e``);
+    * ``damping == 0``: the pseudo-inverse while ``r = sigma_min / sigma_max >= dls_ratio``;
+      below, the variable damping ``mu^2 = (1 - (r / dls_ratio)^2) (dls_max sigma_max)^2``
+      (zero at the border of the region, ``dls_max sigma_max`` at rank loss), so the joint
+      rates stay bounded near a singularity.
+
+    Returns ``(x, r)`` (``r`` estimated on the fast path, ``inf`` with constant damping).
+    ``x`` is NaN when ``r < rcond`` without constant damping: the task has lost rank and the
+    caller reports ``singular``.
 
     For a tall, well-conditioned J (the usual case: 8 x 6 for four points) the normal
     equations ``J^T J x = J^T e`` are solved by Cholesky (LAPACK ``dposv``) with a condition
-    estimate (``dpocon``): the same ``J^+ e`` for full column rank, at a fraction of the
-    cost of the SVD, which is used otherwise.
+    estimate (``dpocon``): the same ``J^+ e`` for full column rank at a fraction of the cost
+    of the SVD, which is used otherwise.
     """
     m, n = J.shape
     if damping > 0.0:
@@ -162,13 +183,18 @@ def solve_task(J: Array, e: Array, damping: float, rcond: float) -> tuple[Array,
         if info == 0:
             # The trace bounds the 2-norm from above: a conservative condition estimate.
             rc, info2 = lp.dpocon(c, float(np.trace(A)))
-            if info2 == 0 and rc > FAST_RCOND:
+            # sqrt(rc) estimates sigma_min / sigma_max within a small factor: take the fast
+            # path only well outside the damping region.
+            if info2 == 0 and rc > FAST_RCOND and math.sqrt(rc) > 10.0 * dls_ratio:
                 return x, math.sqrt(rc)
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     ratio = float(s[-1] / s[0]) if s[0] > 0 else 0.0
     if ratio < rcond:
         return np.full(n, np.nan), ratio
-    return Vt.T @ ((U.T @ e) / s), ratio
+    if ratio >= dls_ratio:
+        return Vt.T @ ((U.T @ e) / s), ratio
+    mu2 = (1.0 - (ratio / dls_ratio) ** 2) * (dls_max * s[0]) ** 2
+    return Vt.T @ ((U.T @ e) * (s / (s * s + mu2))), ratio
 
 
 def exp_step(T: Array, xi: Array) -> Array:
@@ -321,7 +347,12 @@ def simulate(
 
     try:
         while True:
-            m = measure(world, T, rng)
+            try:
+                m = measure(world, T, rng)
+            except VisionError as exc:  # rendered vision: a circle not detected
+                raise _Stop(
+                    Status.FEATURES_LOST, f"vision failed at t = {t:.3f} s: {exc}"
+                ) from None
             all_visible = bool(m.visible.all())
             d = (m.uv_true_px - goal_uv).ravel()
             err = math.sqrt(float(d @ d)) if all_visible else math.nan
