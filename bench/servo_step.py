@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPEATS = 15
+REPEATS = 5
 #: Steps of the long vservo run (the tolerance is unreachable, so it runs until max_time_s).
 LONG_RUN_STEPS = 1000
 GOAL_US = 50.0
@@ -127,10 +127,15 @@ def whole_run_s() -> tuple[float, float, int]:
 
 
 def main() -> int:
-    ours = vservo_step_us()
-    law = vservo_law_us()
-    peer = toolbox_step_us()
-    print("IBVS control step, classic scene (4 points, current L, free camera), best of", REPEATS)
+    # Interleave the measurements so that a busy machine slows both alike; keep the best.
+    ours = law = peer = math.inf
+    for _ in range(3):
+        ours = min(ours, vservo_step_us())
+        law = min(law, vservo_law_us())
+        peer = min(peer, toolbox_step_us())
+    print(
+        "IBVS control step, classic scene (4 points, current L, free camera), best of", 3 * REPEATS
+    )
     print(f"  vservo simulator loop     {ours:8.1f} us/step  (goal <= {GOAL_US:.0f} us)")
     print(f"  vservo law only           {law:8.1f} us/step  (update + solve + integrate)")
     print(f"  machinevision-toolbox     {peer:8.1f} us/step  (IBVS.step)")
