@@ -13,8 +13,9 @@ from vservo.camera import project_points
 from vservo.control.fast import FastArmLaw, FastController, FastFreeCameraLaw
 from vservo.errors import InputError
 from vservo.geometry import invert
+from vservo.robots import FreeCamera
 from vservo.scenario import Scenario, load_scenario, parse_scenario
-from vservo.sim import simulate_scenario
+from vservo.sim import RunResult, simulate_scenario
 
 #: The goals, per quantity.
 FAST_VS_NMT_TIME = 1.3  # fast converges within this factor of NMT's time
@@ -65,6 +66,17 @@ def with_errors(name: str, seed: int) -> Scenario:
     return parse_scenario(text + ERRORS_TOML.format(seed=seed), source=f"{name}+errors")
 
 
+#: A fixed vision latency (s, one frame) for both schemes, so the times do not depend on how
+#: long planning takes on the test machine.
+LATENCY_S = 0.04
+
+
+def run(sc: Scenario, controller: str) -> RunResult:
+    from vservo.sim.run import scenario_options
+
+    return simulate_scenario(sc, controller, scenario_options(sc, {"vision_latency_s": LATENCY_S}))
+
+
 def nmt_time_s(result_extra: dict[str, float]) -> float:
     return result_extra["vision_latency_s"] + result_extra["trajectory_duration_s"]
 
@@ -73,9 +85,9 @@ def nmt_time_s(result_extra: dict[str, float]) -> float:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_fast_converges_under_1px_within_1_3_nmt_with_model_errors(name: str, seed: int) -> None:
     sc = with_errors(name, seed)
-    nmt = simulate_scenario(sc, "nmt")
+    nmt = run(sc, "nmt")
     assert not nmt.converged and nmt.final_pixel_error_px > 3.0
-    fast = simulate_scenario(sc, "fast")
+    fast = run(sc, "fast")
     assert fast.converged, fast.message
     assert fast.final_pixel_error_px < 1.0
     assert fast.convergence_time_s is not None
@@ -91,8 +103,8 @@ def test_fast_converges_under_1px_within_1_3_nmt_with_model_errors(name: str, se
 @pytest.mark.parametrize("name", ["thesis-pose1", "thesis-pose2"])
 def test_fast_with_perfect_model_is_close_to_nmt(name: str) -> None:
     sc = load_scenario(name)
-    nmt = simulate_scenario(sc, "nmt")
-    fast = simulate_scenario(sc, "fast")
+    nmt = run(sc, "nmt")
+    fast = run(sc, "fast")
     assert fast.converged and nmt.converged
     assert fast.convergence_time_s is not None and nmt.convergence_time_s is not None
     assert fast.convergence_time_s <= FAST_VS_NMT_TIME * nmt.convergence_time_s
@@ -100,16 +112,14 @@ def test_fast_with_perfect_model_is_close_to_nmt(name: str) -> None:
 
 def test_fast_free_camera_classic_scene_near_the_kinematic_bound() -> None:
     sc = parse_scenario(CLASSIC_TOML, source="classic")
-    fast = simulate_scenario(sc, "fast")
+    fast = run(sc, "fast")
     assert fast.converged, fast.message
     assert fast.convergence_time_s is not None
     assert FREE_CAMERA_BOUND_S <= fast.convergence_time_s <= FREE_CAMERA_LIMIT_S
     # NMT on the free camera is the straight screw at the limits: exactly the bound.
-    nmt = simulate_scenario(sc, "nmt")
+    nmt = run(sc, "nmt")
     assert nmt.extra["minimum_time_bound_s"] == pytest.approx(FREE_CAMERA_BOUND_S, rel=1e-9)
-    assert nmt.convergence_time_s == pytest.approx(
-        nmt.extra["vision_latency_s"] + FREE_CAMERA_BOUND_S, abs=1e-9
-    )
+    assert nmt.convergence_time_s == pytest.approx(LATENCY_S + FREE_CAMERA_BOUND_S, abs=1e-9)
 
 
 def test_gauss_newton_step_removes_a_small_error() -> None:
@@ -152,10 +162,10 @@ def test_bad_options_are_refused() -> None:
     with pytest.raises(InputError, match="dt_s must be > 0"):
         FastArmLaw(sc.arm, sc.camera, sc.T_flange_cam, sc.target.points_m, uv, sc.q_start, dt_s=0.0)
     free = parse_scenario(CLASSIC_TOML, source="classic")
-    assert not free.is_arm
+    assert isinstance(free.robot, FreeCamera)
     with pytest.raises(InputError, match="final_gain must be in"):
         FastFreeCameraLaw(
-            free.robot,  # type: ignore[arg-type]
+            free.robot,
             free.camera,
             free.target.points_m,
             np.eye(4),

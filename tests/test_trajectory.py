@@ -137,7 +137,8 @@ def test_sampler_matches_ruckig_at_time() -> None:
     inp = InputParameter(5)
     inp.current_position, inp.target_position = qs.tolist(), qg.tolist()
     inp.max_velocity, inp.max_acceleration = lim.qd_max.tolist(), lim.qdd_max.tolist()
-    inp.max_jerk = lim.qddd_max.tolist()  # type: ignore[union-attr]
+    assert lim.qddd_max is not None
+    inp.max_jerk = lim.qddd_max.tolist()
     ref = Trajectory(5)
     Ruckig(5).calculate(inp, ref)
     ts = np.linspace(0, traj.duration_s, 97)
