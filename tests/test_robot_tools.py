@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import roboticstoolbox as rtb
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from vservo.errors import InputError
 from vservo.geometry import rpy_to_R
@@ -324,3 +326,21 @@ def test_resolved_rate_tracks_with_a_6dof_arm_too():
     assert run.max_position_error_m < TOL_TRACK_M
     assert run.closest_singularity.kind == "jacobian"
     assert np.all(np.isnan(run.elbow_sin))
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    start=st.tuples(st.floats(-0.1, 0.1), st.floats(0.28, 0.36), st.floats(0.10, 0.20)),
+    end=st.tuples(st.floats(-0.1, 0.1), st.floats(0.28, 0.36), st.floats(0.10, 0.20)),
+)
+def test_any_line_in_the_front_box_is_tracked_by_both_methods(start, end):
+    # The box x in [-0.1, 0.1], y in [0.28, 0.36], z in [0.10, 0.20] m is reachable tool-down
+    # with at least 13 deg of margin to every joint limit (checked on a 9 x 9 x 6 grid).
+    assume(math.dist(start, end) > 0.01)
+    arm = load_robot("rv-m1")
+    assert isinstance(arm, SerialArm)
+    path = line_path(start, end)
+    rr, ik = track_resolved_rate(arm, path), track_ik(arm, path)
+    assert rr.ok and ik.ok, (rr.stop, ik.stop)
+    assert rr.max_position_error_m < TOL_TRACK_M
+    assert compare_runs(rr, ik) < TOL_METHODS_RAD

@@ -33,7 +33,8 @@ DRAW_DESC = """\
 Draw the arm as a 3-D stick figure with its DH frames (x red, y green, z blue; triads 0.05 m)
 at --q-deg (degrees), or, with --ik-pose x_m,y_m,z_m,roll_deg,pitch_deg,yaw_deg (metres and
 degrees, R = Rz(yaw) Ry(pitch) Rx(roll)), every IK solution of that flange pose side by side
-(elbow up / down, waist flipped), those outside the joint limits in red."""
+(elbow up / down, waist flipped), those outside the joint limits in red (arms with the
+numerical IK: the one solution it finds)."""
 
 TRACK_DESC = """\
 Follow a Cartesian path of the flange by resolved-rate control through the Jacobian (damped
@@ -206,11 +207,15 @@ def cmd_draw(args: argparse.Namespace) -> int:
         return EXIT_OK
     x, y, z, roll, pitch, yaw = _floats(args.ik_pose, n=6, what="--ik-pose")
     T = pose_from_xyz_rpy([x, y, z], np.radians([roll, pitch, yaw]))
-    # Every solution, whatever the limits: solve with the limits opened, then mark them.
-    unlimited = dataclasses.replace(
-        arm, q_min=np.full(arm.dof, -4 * math.pi), q_max=np.full(arm.dof, 4 * math.pi)
-    )
-    res = unlimited.ik(T, q_near=0.5 * (arm.q_min + arm.q_max))
+    if arm.ik_solver == "rvm1":
+        # Every closed-form solution, whatever the limits: solve with the limits opened, then
+        # mark those outside.
+        unlimited = dataclasses.replace(
+            arm, q_min=np.full(arm.dof, -4 * math.pi), q_max=np.full(arm.dof, 4 * math.pi)
+        )
+        res = unlimited.ik(T, q_near=0.5 * (arm.q_min + arm.q_max))
+    else:  # the numerical IK gives one solution, inside the limits
+        res = arm.ik(T)
     sols = list(res.solutions)
     inside = [arm.within_limits(s.q) for s in sols]
     arm_figure(

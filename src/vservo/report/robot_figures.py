@@ -135,10 +135,14 @@ def build_workspace_figure(
 
     # --- top view: the section swept over the waist range
     rng = np.random.default_rng(0)
-    sub = ws.flange_rz[rng.choice(ws.flange_rz.shape[0], min(6000, ws.flange_rz.shape[0]))]
-    waist = np.linspace(ws.waist_min_rad, ws.waist_max_rad, 301) + arm.dh[0, 3]
-    rr = sub[:, 0][:, None]
-    xy = np.column_stack([(rr * np.cos(waist)).reshape(-1), (rr * np.sin(waist)).reshape(-1)])
+    pick = rng.choice(ws.flange_rz.shape[0], min(6000, ws.flange_rz.shape[0]))
+    radial, lateral = ws.flange_rz[pick, 0], ws.flange_lateral[pick]
+    rho = np.hypot(radial, lateral)[:, None]
+    psi = np.arctan2(lateral, radial)[:, None]  # direction of the point in the arm's frame
+    waist = np.linspace(ws.waist_min_rad, ws.waist_max_rad, 301)[None, :] + arm.dh[0, 3]
+    xy = np.column_stack(
+        [(rho * np.cos(waist + psi)).reshape(-1), (rho * np.sin(waist + psi)).reshape(-1)]
+    )
     top = _occupancy(ax_t, xy, "tab:blue", "flange reachable", cell=2.5 * CELL_M)
     origins = arm.fk_all(qa)[:, :3, 3]
     ax_t.plot(origins[:, 0], origins[:, 1], "-o", color="k", linewidth=2.2, markersize=4)

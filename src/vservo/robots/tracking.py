@@ -718,12 +718,18 @@ class _Run:
             return
         t = float(self.path.t_s[k])
         p = self.path.p_base[k].copy()
+        where = f"desired flange {_fmt_p(p)}"
+        rows_t = self.rows["t"]
+        if rows_t and float(rows_t[-1]) == t:  # type: ignore[arg-type]
+            p_arm = np.asarray(self.rows["p"][-1])
+            if float(np.linalg.norm(p_arm - p)) > 1e-4:
+                where += f" (flange at {_fmt_p(p_arm)})"
         self.stop = TrackStop(
             status=status,
             index=k,
             t_s=t,
             p_base=p,
-            message=f"{self.method}: stopped at t = {t:.3f} s, desired flange {_fmt_p(p)}: {why}",
+            message=f"{self.method}: stopped at t = {t:.3f} s, {where}: {why}",
         )
 
     def result(self) -> TrackResult:

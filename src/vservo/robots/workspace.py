@@ -5,7 +5,8 @@ the arm from that axis (the *radius*) and its height do not depend on the first 
 workspace is therefore a solid of revolution of one *side section* (radius, height), swept
 over the first joint's range. :func:`compute_workspace` finds that section by
 
-1. dense sampling of the joints that move the point (joints 2 .. k, a grid within the limits),
+1. dense sampling of the joints that move the point (among joints 2 .. k: a grid within the
+   limits with as many points as ``samples_per_joint`` over three joints),
 2. the analytic candidates: every combination of each joint at its limits and at the angles
    that align or square its link with the previous one (0, +-90, 180 deg, where allowed), which
    contains the full stretch (``a2 + a3 + d5 = 0.482 m`` for the RV-M1) whenever the limits
@@ -81,9 +82,11 @@ class Workspace:
     flange_rz, wrist_rz:
         (N, 2) samples ``(radial_m, z_m)`` of the side section (signed radial coordinate along
         frame 1's x axis, i.e. in the arm plane, and height in the base frame).
+    flange_lateral:
+        (N,) signed distance (m) of each flange sample from the arm plane (0 for the RV-M1;
+        the shoulder offset of a Puma), for the top view.
     flange_lateral_m:
-        Largest distance of the flange from the arm plane over the samples (0 for the RV-M1;
-        the shoulder offset of a Puma).
+        Largest ``|flange_lateral|``.
     flange, wrist:
         :class:`Reach` of each point.
     waist_min_rad, waist_max_rad:
@@ -95,6 +98,7 @@ class Workspace:
     arm_name: str
     flange_rz: Array
     wrist_rz: Array
+    flange_lateral: Array
     flange_lateral_m: float
     flange: Reach
     wrist: Reach
@@ -142,17 +146,28 @@ def _arm_plane_coords(arm: SerialArm, Q: Array, frame: int) -> tuple[Array, Arra
 
 
 def _moving_joints(arm: SerialArm, frame: int) -> list[int]:
-    """Indices (0-based, > 0) of the joints that can move the origin of ``frame``."""
-    joints = list(range(1, frame))
-    # The joint of the frame itself moves its origin only through a_i (d_i is along its axis).
-    if frame <= arm.dof and abs(arm.dh[frame - 1, 0]) > 0.0:
-        joints.append(frame - 1)
+    """Indices (0-based, > 0) of the joints that move the origin of ``frame``.
+
+    Found numerically: a joint counts when turning it by 0.1 rad moves the point at one of a
+    few seeded random configurations (a wrist joint whose axis passes through the point does
+    not: the Puma's flange is its wrist centre).
+    """
+    rng = np.random.default_rng(0)
+    Q = rng.uniform(arm.q_min, arm.q_max, size=(8, arm.dof))
+    base = frame_origins(arm, Q)[:, frame]
+    joints = []
+    for j in range(1, frame):
+        Qj = Q.copy()
+        Qj[:, j] += 0.1
+        if float(np.max(np.abs(frame_origins(arm, Qj)[:, frame] - base))) > 1e-9:
+            joints.append(j)
     return joints
 
 
 def _grid(arm: SerialArm, joints: list[int], per_joint: int, max_samples: int) -> Array:
+    # As many samples as a grid of per_joint points over three joints, capped.
     k = max(len(joints), 1)
-    per = max(2, min(per_joint, int(max_samples ** (1.0 / k))))
+    per = max(2, min(int(per_joint ** (3.0 / k)), int(max_samples ** (1.0 / k))))
     axes = [np.linspace(arm.q_min[j], arm.q_max[j], per) for j in joints]
     Q = np.zeros((per ** len(joints) if joints else 1, arm.dof))
     if joints:
@@ -218,7 +233,7 @@ def _refine(
 
 def _reach(
     arm: SerialArm, frame: int, per_joint: int, max_samples: int
-) -> tuple[Reach, Array, float]:
+) -> tuple[Reach, Array, Array]:
     joints = _moving_joints(arm, frame)
     Q = np.vstack([_grid(arm, joints, per_joint, max_samples), _candidates(arm, joints)])
     radial, lateral, z = _arm_plane_coords(arm, Q, frame)
@@ -240,7 +255,7 @@ def _reach(
         q_z_min=q_z_min,
         q_z_max=q_z_max,
     )
-    return reach, np.column_stack([radial, z]), float(np.max(np.abs(lateral)))
+    return reach, np.column_stack([radial, z]), lateral
 
 
 def compute_workspace(
@@ -256,8 +271,9 @@ def compute_workspace(
     arm:
         A DH arm (its joint limits are applied).
     samples_per_joint:
-        Grid points per joint that moves the point (>= 2); reduced so the grid stays under
-        ``max_samples``.
+        Grid density (>= 2): the grid has about ``samples_per_joint ** 3`` points whatever the
+        number of joints that move the point (``samples_per_joint`` per joint for three), and
+        at most ``max_samples``.
 
     Examples
     --------
@@ -279,7 +295,8 @@ def compute_workspace(
         arm_name=arm.name,
         flange_rz=flange_rz,
         wrist_rz=wrist_rz,
-        flange_lateral_m=lateral,
+        flange_lateral=lateral,
+        flange_lateral_m=float(np.max(np.abs(lateral))),
         flange=flange,
         wrist=wrist,
         waist_min_rad=float(arm.q_min[0]),
