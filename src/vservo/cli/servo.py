@@ -10,6 +10,7 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -55,6 +56,11 @@ def _add_options(p: argparse.ArgumentParser) -> None:
         type=float,
         metavar="MU",
         help="damped least squares mu (dimensionless; 0: pseudo-inverse)",
+    )
+    p.add_argument(
+        "--vision",
+        choices=("ideal", "rendered"),
+        help="measurement: projected points, or rendered images + circle detection (default [sim])",
     )
     add_json_option(p)
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
@@ -120,7 +126,10 @@ def thesis_times() -> dict[str, float | None]:
 
 
 def run_controllers(
-    scenario_ref: str, controllers: Sequence[str], overrides: dict[str, Any]
+    scenario_ref: str,
+    controllers: Sequence[str],
+    overrides: dict[str, Any],
+    vision: str | None = None,
 ) -> list[Any]:
     """Load the scenario once and simulate each controller; return the results."""
     from vservo.control import available_controllers
@@ -128,6 +137,8 @@ def run_controllers(
     from vservo.sim import scenario_options, simulate_scenario
 
     scenario = load_scenario(scenario_ref)
+    if vision is not None:  # --vision overrides [sim] vision
+        scenario = replace(scenario, sim=replace(scenario.sim, vision=vision))
     known = available_controllers()
     for name in controllers:
         if name not in known:
@@ -168,7 +179,7 @@ def _out_stream(args: argparse.Namespace) -> TextIO:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    (result,) = run_controllers(args.scenario, [args.controller], _overrides(args))
+    (result,) = run_controllers(args.scenario, [args.controller], _overrides(args), args.vision)
     out = _out_stream(args)
     thesis = thesis_times().get(args.controller) if result.scenario.startswith("thesis-") else None
     print(format_summary(result, thesis), file=out)
@@ -191,7 +202,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise InputError("--controllers: give at least one controller name")
     else:
         names = list(available_controllers())
-    results = run_controllers(args.scenario, names, _overrides(args))
+    results = run_controllers(args.scenario, names, _overrides(args), args.vision)
     # The thesis's times belong to its own scenarios; others get an empty column.
     thesis = thesis_times() if results[0].scenario.startswith("thesis-") else {}
     from vservo.report.servo_tables import comparison_rows, format_table
