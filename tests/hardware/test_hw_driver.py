@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import replace
@@ -409,3 +411,27 @@ def test_nothing_outside_the_limits_ever_reaches_the_emulator(
     log = emu.log
     assert all(e.accepted for e in log)
     assert_within_hard_limits(replay(log))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pseudo-terminals: Linux only")
+def test_driver_over_a_pseudo_terminal() -> None:
+    """A tty path goes through pyserial's real serial class (termios), not socket://."""
+    with MovemasterEmulator(ARM, time_scale=0.02) as e:
+        path = e.start_pty()
+        with MovemasterDriver(path, ARM, settings=FAST, serial_settings=SER) as d:
+            d.home()
+            d.move_joints(deg(10, 20, -30, 0, 0), speed_level=9)
+            assert e.joints_unit_tenths() == (-100, 200, -300, 0, 0)
+            assert d.where().agrees
+
+
+def test_importing_the_pure_modules_loads_neither_pyserial_nor_opencv() -> None:
+    code = (
+        "import sys\n"
+        "import vservo, vservo.cli, vservo.cli.hardware\n"
+        "import vservo.hardware.protocol, vservo.hardware.safety, vservo.hardware.execution\n"
+        "import vservo.hardware.emulator, vservo.hardware.capture\n"
+        "print(sorted(m for m in ('serial', 'cv2') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -77,6 +77,14 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
+try:  # pyserial on POSIX lets termios.error (not an OSError) through when a port rejects a setting
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - Windows
+
+    class _TermiosError(Exception):  # type: ignore[no-redef]
+        """Placeholder: termios does not exist on this platform."""
+
+
 _PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
 
 
@@ -333,7 +341,7 @@ class MovemasterDriver:
                 timeout=s.reply_timeout_s,
                 write_timeout=s.write_timeout_s,
             )
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except (serial.SerialException, OSError, ValueError, _TermiosError) as exc:
             self._ser = None
             raise RobotCommError(f"cannot open {self.port!r}: {exc}") from None
         _disable_nagle(self._ser)
@@ -455,9 +463,10 @@ class MovemasterDriver:
 
     def _read_line(self, command: str, timeout_s: float) -> str:
         try:
-            self._ser.timeout = timeout_s
+            if self._ser.timeout != timeout_s:  # reconfiguring a port costs a tcsetattr
+                self._ser.timeout = timeout_s
             raw = self._ser.read_until(b"\n")
-        except (serial.SerialException, OSError) as exc:
+        except (serial.SerialException, OSError, _TermiosError) as exc:
             raise self._comm_error(f"reading the reply to {command!r} failed: {exc}") from None
         log.debug("<- %r", raw)
         self._transcript.append(
