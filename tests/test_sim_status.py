@@ -229,3 +229,27 @@ def test_unknown_controller_and_bad_options_are_input_errors() -> None:
         ServoOptions(interaction="sideways")
     with pytest.raises(InputError, match="adaptive_gain"):
         ServoOptions(adaptive_gain=(1.0, -1.0, 0.0))
+
+
+def test_twist_command_moves_the_free_camera_by_the_exponential_map() -> None:
+    from vservo.control import TwistCommand
+    from vservo.geometry import se3_exp
+
+    sc = parse_scenario((DATA / "features-lost.toml").read_text(), source="twist")
+    world = build_world(sc)
+    v = np.array([0.01, -0.02, 0.05, 0.02, -0.01, 0.1])
+    r = simulate(world, _Fixed(TwistCommand(v)), RunSettings(dt_s=0.1, max_time_s=0.3))
+    np.testing.assert_allclose(r.T_base_cam[1], r.T_base_cam[0] @ se3_exp(v * 0.1), atol=1e-12)
+    np.testing.assert_allclose(r.twist_cam[0], v)
+
+
+def test_twist_command_on_the_arm_realises_the_camera_twist() -> None:
+    """On the arm, qd = (cV_f fJ)^+ v: the camera twist realised is v projected on what 5 joints allow."""
+    from vservo.control import TwistCommand
+
+    world = build_world(load_scenario("thesis-pose1"))
+    v = np.array([0.0, 0.0, 0.01, 0.0, 0.0, 0.05])  # along and about the optical axis
+    r = simulate(world, _Fixed(TwistCommand(v)), RunSettings(dt_s=0.04, max_time_s=0.08))
+    assert r.qd is not None
+    # The RV-M1 can move along and about its optical axis in this pose (roll joint, arm plane).
+    np.testing.assert_allclose(r.twist_cam[0], v, atol=1e-6)
