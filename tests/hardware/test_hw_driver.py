@@ -435,3 +435,15 @@ def test_importing_the_pure_modules_loads_neither_pyserial_nor_opencv() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_roll_check_can_be_turned_off(emu: MovemasterEmulator) -> None:
+    """A unit whose R is not q5 (check H4) is refused unless the roll check is off."""
+    for check_roll, agrees in ((True, False), (False, True)):
+        settings = replace(FAST, check_roll=check_roll)
+        with MovemasterDriver(emu.url, ARM, settings=settings, serial_settings=SER) as d:
+            d.home()
+            d.move_joints(deg(0, 10, -10, 0, 20))
+            with emu._lock:  # the roll reads 5 deg off, position and pitch unchanged
+                emu.model.joints_tenths = (*emu.model.joints_tenths[:4], 250)
+            assert d.where().agrees is agrees

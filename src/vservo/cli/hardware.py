@@ -129,6 +129,11 @@ def _add_serial_options(g: Any) -> None:
         help="tool length sent with TL by --home and assumed by the WH cross-check, m (default 0)",
     )
     g.add_argument(
+        "--no-roll-check",
+        action="store_true",
+        help="do not compare WH's roll (deg) with the tracked wrist roll (until R = q5 is confirmed)",
+    )
+    g.add_argument(
         "--tolerance-mm",
         type=_positive,
         default=2.0,
@@ -162,6 +167,7 @@ def _driver(args: argparse.Namespace, arm: SerialArm, *, limits: Any = None) -> 
         position_tolerance_m=args.tolerance_mm / 1000.0,
         tool_length_m=args.tool_length_m,
         default_speed_level=getattr(args, "speed_level", 3),
+        check_roll=not args.no_roll_check,
     )
     return MovemasterDriver(
         args.port,

@@ -165,6 +165,9 @@ class DriverSettings:
     default_speed_level:
         ``SP`` level of :meth:`MovemasterDriver.move_joints` when neither a level nor a plan
         duration is given (3).
+    check_roll:
+        Compare ``WH``'s roll with the tracked ``q5`` (True). Turn off while ``R = q5`` is not
+        confirmed on the unit (``rvm1.md`` check H4): position and pitch are still checked.
     """
 
     pacing_s: float = 0.1
@@ -176,6 +179,7 @@ class DriverSettings:
     angle_tolerance_rad: float = math.radians(0.5)
     tool_length_m: float = 0.0
     default_speed_level: int = 3
+    check_roll: bool = True
 
     def __post_init__(self) -> None:
         if self.ready_wait not in ("auto", "cts", "poll"):
@@ -548,7 +552,7 @@ class MovemasterDriver:
         ok = (
             dp <= st.position_tolerance_m
             and dpitch <= st.angle_tolerance_rad
-            and droll <= st.angle_tolerance_rad
+            and (droll <= st.angle_tolerance_rad or not st.check_roll)
         )
         return dp, dpitch, droll, ok
 
