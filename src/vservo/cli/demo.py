@@ -50,6 +50,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         rotation=None,
         adaptive_gain=None,
         damping=None,
+        vision=None,
         json=str(out / "compare.json"),
         plots=str(out),
     )
