@@ -206,6 +206,30 @@ def test_line_out_to_full_stretch_is_reported_as_the_elbow_singularity(rvm1, tra
     assert np.all(np.isfinite(run.q)) and run.max_position_error_m < 0.005
 
 
+@pytest.mark.parametrize("tracker", [track_resolved_rate, track_ik], ids=["rr", "ik"])
+def test_wrist_centre_onto_the_waist_axis_is_the_shoulder_singularity(rvm1, tracker):
+    # Tool horizontal along +y: the wrist centre is d5 = 0.072 m behind the flange, so it
+    # reaches the waist axis when the flange is at y = 0.072 m. The line runs at the height
+    # where that is possible (shoulder near its 100 deg limit, elbow -26 deg).
+    R = rpy_to_R(np.radians([-90.0, 0.0, 0.0]))
+    np.testing.assert_allclose(R[:, 2], [0.0, 1.0, 0.0], atol=1e-12)
+    run = tracker(rvm1, line_path((0.0, 0.10, 0.702), (0.0, 0.0, 0.702), R_base=R))
+    assert run.status is TrackStatus.SINGULAR
+    assert run.stop is not None and "shoulder singularity" in run.stop.message
+    _, _, _, d5 = _lengths(rvm1)
+    assert 0.0 < run.stop.p_base[1] - d5 <= 0.0105  # inside the 10 mm threshold
+    assert run.closest_singularity.kind == "shoulder"
+
+
+def test_tool_vertical_on_the_waist_axis_is_the_wrist_singularity(rvm1):
+    # Tool pointing up right above the wrist centre: waist and roll axes coincide there.
+    run = track_ik(rvm1, line_path((0.0, 0.04, 0.772), (0.0, -0.03, 0.772), R_base=np.eye(3)))
+    assert run.status is TrackStatus.SINGULAR
+    assert run.stop is not None and "wrist and shoulder singularity" in run.stop.message
+    assert abs(run.stop.p_base[1]) <= 0.0105
+    assert run.closest_singularity.kind == "wrist"
+
+
 def test_path_starting_out_of_reach(rvm1):
     for tracker in (track_resolved_rate, track_ik):
         run = tracker(rvm1, line_path((0.0, 0.60, 0.228), (0.0, 0.45, 0.228)))
@@ -319,9 +343,10 @@ def test_resolved_rate_tracks_with_a_6dof_arm_too():
     arm = load_robot("puma560")
     assert isinstance(arm, SerialArm)
     path = line_path((-0.1, 0.5, 0.4), (0.1, 0.5, 0.45))
-    # A start on the path found with roboticstoolbox's ikine_LM (tool down at the first point).
-    q0 = np.radians([-95.804, 159.336, 12.245, 0.0, 8.419, 84.196])
-    run = track_resolved_rate(arm, path, q_start=q0)
+    # Near a start found with roboticstoolbox's ikine_LM (tool down at the first point): seeds
+    # vservo's numerical IK, which does not find this pose from its own starts.
+    q0 = np.radians([-95.8, 159.3, 12.2, 0.0, 8.4, 84.2])
+    run = track_resolved_rate(arm, path, q_near=q0)
     assert run.ok, run.stop
     assert run.max_position_error_m < TOL_TRACK_M
     assert run.closest_singularity.kind == "jacobian"

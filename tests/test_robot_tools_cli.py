@@ -198,7 +198,21 @@ def test_track_bad_input_exit_2(tmp_path, capsys):
 
 
 def test_track_single_method_and_start_configuration(capsys):
-    rc = main(["robot", "track", "rv-m1", "--path", "line", "--method", "ik", "--json", "-"])
+    rc = main(
+        [
+            "robot",
+            "track",
+            "rv-m1",
+            "--path",
+            "line",
+            "--method",
+            "ik",
+            "--q-near-deg",
+            "0,30,-90,-30,90",
+            "--json",
+            "-",
+        ]
+    )
     assert rc == 0
     data = json.loads(capsys.readouterr().out)
     assert [r["method"] for r in data["runs"]] == ["ik"]

@@ -114,7 +114,8 @@ def register(rsub: argparse._SubParsersAction) -> None:
         "--dt-s", type=float, default=0.01, help="sample period of the path (s, default 0.01)"
     )
     tr.add_argument(
-        "--q-start-deg", help="initial joint angles (deg; default: IK of the first point)"
+        "--q-near-deg",
+        help="start from the IK solution of the first point nearest these joint angles (deg)",
     )
     tr.add_argument(
         "--method",
@@ -338,12 +339,12 @@ def cmd_track(args: argparse.Namespace) -> int:
 
     arm = _arm(args.robot, "robot track")
     path = _build_path(args)
-    q_start = _q(arm, args.q_start_deg, "--q-start-deg") if args.q_start_deg else None
+    q_near = _q(arm, args.q_near_deg, "--q-near-deg") if args.q_near_deg else None
     runs = []
     if args.method in ("both", "resolved-rate"):
-        runs.append(trk.track_resolved_rate(arm, path, q_start=q_start))
+        runs.append(trk.track_resolved_rate(arm, path, q_near=q_near))
     if args.method in ("both", "ik"):
-        runs.append(trk.track_ik(arm, path, q_start=q_start))
+        runs.append(trk.track_ik(arm, path, q_near=q_near))
     agree = trk.compare_runs(runs[0], runs[1]) if len(runs) == 2 else None
     summary: dict[str, Any] = {
         "robot": arm.name,

@@ -655,15 +655,17 @@ class _Run:
                 shoulder_radius_tol_m=self.tols["shoulder"],
                 wrist_sin_tol=self.tols["wrist"],
             )
+            # "wrist" before "shoulder": on a tie (tool vertical on the waist axis) the more
+            # specific kind is named first.
             measures = {
                 "elbow": rep.elbow_sin,
-                "shoulder": rep.shoulder_radius_m,
                 # the wrist singularity needs both the roll axis vertical and on the waist axis
                 "wrist": self.tols["wrist"]
                 * max(
                     rep.wrist_sin / self.tols["wrist"],
                     rep.shoulder_radius_m / self.tols["shoulder"],
                 ),
+                "shoulder": rep.shoulder_radius_m,
             }
             r["elbow"].append(rep.elbow_sin)
             r["shoulder"].append(rep.shoulder_radius_m)
@@ -698,20 +700,20 @@ class _Run:
         if self.stop is None:
             kinds = [kd for kd, m in measures.items() if m < self.tols[kd]]
             if kinds:
-                kind = min(kinds, key=lambda kd: measures[kd] / self.tols[kd])
+                kinds.sort(key=lambda kd: measures[kd] / self.tols[kd])  # stable: ties keep order
                 what = {
-                    "elbow": f"|sin(elbow)| = {measures['elbow']:.4f}: arm stretched or folded",
+                    "elbow": f"|sin(elbow)| = {measures['elbow']:.4f}: arm stretched or folded, "
+                    f"threshold {self.tols['elbow']:g}",
                     "shoulder": (
-                        f"wrist centre {measures['shoulder'] * 1000:.1f} mm from the waist axis"
+                        f"wrist centre {measures['shoulder'] * 1000:.1f} mm from the waist axis, "
+                        f"threshold {self.tols['shoulder'] * 1000:g} mm"
                     ),
-                    "wrist": "roll axis on the waist axis",
-                    "jacobian": f"sigma_min(J) = {smin:.2e}",
-                }[kind]
-                self.set_stop(
-                    TrackStatus.SINGULAR,
-                    k,
-                    f"{kind} singularity ({what}, threshold {self.tols[kind]:g})",
-                )
+                    "wrist": "roll axis vertical on the waist axis: waist and roll turn alike",
+                    "jacobian": f"sigma_min(J) = {smin:.2e}, threshold {self.tols['jacobian']:g}",
+                }
+                names = " and ".join(kinds)
+                details = "; ".join(what[kd] for kd in kinds)
+                self.set_stop(TrackStatus.SINGULAR, k, f"{names} singularity ({details})")
 
     def set_stop(self, status: TrackStatus, k: int, why: str) -> None:
         if self.stop is not None:
@@ -801,13 +803,13 @@ def _ik_pose(path: CartesianPath, k: int) -> Array:
 
 
 def _start(
-    arm: SerialArm, path: CartesianPath, q_start: ArrayLike | None, run: _Run
+    arm: SerialArm, path: CartesianPath, q_near: ArrayLike | None, run: _Run
 ) -> Array | None:
-    """Initial joint vector on the path (IK of the first sample), or None after a stop."""
-    if q_start is not None:
-        return arm.check_q(q_start, "q_start")
+    """Initial joint vector on the path: the IK solution of the first sample nearest
+    ``q_near`` (which also seeds a numerical IK), or None after a stop."""
+    qn = None if q_near is None else arm.check_q(q_near, "q_near")
     try:
-        return arm.ik(_ik_pose(path, 0)).q
+        return arm.ik(_ik_pose(path, 0), q_near=qn).q
     except UnreachableError as exc:
         limits = exc.missing_m == 0 and _is_rvm1(arm)  # the numerical IK cannot tell why
         status = TrackStatus.JOINT_LIMIT if limits else TrackStatus.OUT_OF_REACH
@@ -926,7 +928,7 @@ def track_resolved_rate(
     arm: SerialArm,
     path: CartesianPath,
     *,
-    q_start: ArrayLike | None = None,
+    q_near: ArrayLike | None = None,
     gain_1_s: float = GAIN_1_S,
     dls_eps: float = DLS_EPS,
     dls_lambda_max: float = DLS_LAMBDA_MAX,
@@ -940,8 +942,8 @@ def track_resolved_rate(
 
     ``q_dot_k = J_task^#(q_k) (xd_d,k + gain_1_s * e_k)`` with the desired task velocity
     ``xd_d,k`` from the path's next sample, integrated with the path's time step
-    (``q_{k+1} = q_k + dt q_dot_k``). ``q_start`` (rad) defaults to the IK of the first
-    sample. Returns a :class:`TrackResult`; never raises for a path the arm cannot follow.
+    (``q_{k+1} = q_k + dt q_dot_k``), from the IK solution of the first sample nearest
+    ``q_near`` (rad; default the middle of the joint ranges). Returns a :class:`TrackResult`; never raises for a path the arm cannot follow.
     """
     _check_path(arm, path)
     run = _Run(
@@ -953,7 +955,7 @@ def track_resolved_rate(
         wrist_sin_tol=wrist_sin_tol,
         sigma_tol=dls_eps * 0.1,
     )
-    q0 = _start(arm, path, q_start, run)
+    q0 = _start(arm, path, q_near, run)
     if q0 is None:
         return _empty_result(run)
     q = q0
@@ -1021,7 +1023,7 @@ def track_ik(
     arm: SerialArm,
     path: CartesianPath,
     *,
-    q_start: ArrayLike | None = None,
+    q_near: ArrayLike | None = None,
     max_dropped_rotation_rad: float = MAX_DROPPED_ROTATION_RAD,
     elbow_sin_tol: float = ELBOW_SIN_TOL,
     shoulder_radius_tol_m: float = SHOULDER_RADIUS_TOL_M,
@@ -1030,7 +1032,8 @@ def track_ik(
 ) -> TrackResult:
     """Follow ``path`` by inverse kinematics at every sample (see the module docstring).
 
-    The solution nearest the previous sample is taken; a change of IK branch (elbow up /
+    The first sample's solution is the one nearest ``q_near`` (rad; default the middle of the
+    joint ranges), then the solution nearest the previous sample; a change of IK branch (elbow up /
     down, waist flipped) means the branch being followed left the joint limits, and stops the
     run with :attr:`TrackStatus.JOINT_LIMIT`. Joint rates are backward differences.
     """
@@ -1044,7 +1047,7 @@ def track_ik(
         wrist_sin_tol=wrist_sin_tol,
         sigma_tol=sigma_tol,
     )
-    q_prev = _start(arm, path, q_start, run)
+    q_prev = _start(arm, path, q_near, run)
     if q_prev is None:
         return _empty_result(run)
     label_prev: str | None = None
