@@ -164,3 +164,26 @@ def test_cli_run_bad_inputs(tmp_path: Path) -> None:
         )
         == 2
     )
+
+
+def test_cli_run_respects_the_speed_cap(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """With --max-speed-level 4 the time-optimal move runs at level 4 at most (slower)."""
+    argv = ["run", "--port", "emulator", "--camera", "render", "--scenario", "thesis-pose1"]
+    code = main(
+        [
+            *argv,
+            "--time-scale",
+            "0.05",
+            "--pacing-s",
+            "0.002",
+            "--max-speed-level",
+            "4",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    move = report["moves"][0]
+    assert move["speed_level"] == 4
+    assert move["predicted_duration_s"] > move["plan_duration_s"]

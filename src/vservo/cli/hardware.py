@@ -409,6 +409,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=1.0,
         help="with --port emulator: multiply every move's duration (dimensionless)",
     )
+    rn.add_argument(
+        "--margin-deg",
+        type=_nonneg,
+        default=1.0,
+        help="kept inside every joint limit, deg (default 1)",
+    )
+    rn.add_argument(
+        "--max-speed-level",
+        type=_level,
+        default=9,
+        help="highest SP level allowed (0..9, default 9)",
+    )
     g = rn.add_argument_group("serial settings (the drive unit's switches decide)")
     _add_serial_options(g)
     rn.add_argument(
@@ -554,8 +566,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         emu.start_tcp()
         port = emu.url
     args.port = port
+    from vservo.hardware.safety import SafetyLimits
+
+    limits = SafetyLimits.from_arm(
+        arm, margin_rad=math.radians(args.margin_deg), max_speed_level=args.max_speed_level
+    )
     try:
-        driver = _driver(args, arm)
+        driver = _driver(args, arm, limits=limits)
         with driver:
             if args.camera == "render":
                 world = build_world(scenario)

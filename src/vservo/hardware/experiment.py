@@ -301,7 +301,7 @@ def run_experiment(
     home:
         Run :meth:`MovemasterDriver.home` first (else the driver must already be READY).
     start_speed_level:
-        ``SP`` level of the move to the start joints.
+        ``SP`` level of the move to the start joints (at most the safety limits' cap).
     max_steps, max_time_s:
         End the run (``timeout``) after this many images or this wall time (s; default the
         scenario's ``max_time_s``).
@@ -326,7 +326,9 @@ def run_experiment(
 
     if home:
         driver.home()
-    driver.move_joints(scenario.q_start, speed_level=start_speed_level)
+    driver.move_joints(
+        scenario.q_start, speed_level=min(start_speed_level, driver.limits.max_speed_level)
+    )
     q = driver.q_rad
     assert q is not None
     ctrl.reset(ControlContext(belief=belief, goal=goal, dt_s=scenario.sim.dt_s, q_start=q))
