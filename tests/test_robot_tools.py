@@ -8,6 +8,8 @@ FK, and the two trackers against each other.
 
 from __future__ import annotations
 
+import doctest
+import importlib
 import math
 from pathlib import Path
 
@@ -369,3 +371,10 @@ def test_any_line_in_the_front_box_is_tracked_by_both_methods(start, end):
     assert rr.ok and ik.ok, (rr.stop, ik.stop)
     assert rr.max_position_error_m < TOL_TRACK_M
     assert compare_runs(rr, ik) < TOL_METHODS_RAD
+
+
+@pytest.mark.parametrize("module", ["vservo.robots.workspace", "vservo.robots.tracking"])
+def test_docstring_examples_run(module):
+    result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0
+    assert result.failed == 0

@@ -24,11 +24,25 @@ The desired orientation is first projected onto the reachable set
 :attr:`TrackStatus.ORIENTATION`. 6-DOF arms use the full ``J_base`` and theta-u error.
 
 **Stops** (first one wins, with time and position): the desired pose out of reach, a
-singularity within the thresholds of :func:`~vservo.robots.rvm1.classify_singularities`, a
-joint outside its limits (or, for IK, the branch leaving its limits), an unreachable
-orientation, the tracking error above ``max_error_m``. Joint rates are not saturated: a rate
-above ``qd_max`` is recorded (first time per joint) and makes the run fail with
-:attr:`TrackStatus.RATE_LIMIT` when nothing else stopped it.
+singularity within the thresholds of :func:`~vservo.robots.rvm1.classify_singularities`
+(every kind within its threshold is named), a joint outside its limits (or, for IK, the
+branch leaving its limits), an unreachable orientation, the tracking error above
+``max_error_m``. A path that was reachable and then leaves the reachable shell of an
+RV-M1-like arm crosses the shell's boundary, where the arm is fully stretched or folded: it is
+reported as the elbow singularity, at the crossing found by bisection. Joint rates are not
+saturated: a rate above ``qd_max`` is recorded (first time per joint) and makes the run fail
+with :attr:`TrackStatus.RATE_LIMIT` when nothing else stopped it.
+
+Example
+-------
+>>> from vservo.robots import load_robot
+>>> arm = load_robot("rv-m1")
+>>> path = circle_path()                      # tool down, 0.05 m radius, 0.05 m/s
+>>> rr, ik = track_resolved_rate(arm, path), track_ik(arm, path)
+>>> rr.status.value, ik.status.value
+('completed', 'completed')
+>>> rr.max_position_error_m < 1e-4, compare_runs(rr, ik) < 1e-4
+(True, True)
 
 Path files (``load_path_file``): TOML or CSV, positions in metres, orientation optional as
 ``rpy_deg`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, default: tool pointing down, ``R = Rx(180
