@@ -73,7 +73,10 @@ def register(rsub: argparse._SubParsersAction) -> None:
         type=int,
         default=61,
         metavar="N",
-        help="grid points per sampled joint (default 61; analytic extremes are added)",
+        help=(
+            "grid density: about N^3 samples of the joints that move the flange (N per joint "
+            "for three; default 61); the analytic extremes are added and refined"
+        ),
     )
     add_json_option(ws)
     ws.set_defaults(handler=cmd_workspace)
