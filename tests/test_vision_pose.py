@@ -135,3 +135,20 @@ def test_pose_from_rendered_image() -> None:
     assert trans < 0.002
     assert math.degrees(rot) < 1.0
     assert est.reprojection_error_px < 0.3
+
+
+def test_perspective_bias_correction_on_a_close_tilted_view() -> None:
+    from vservo.scenario import load_scenario
+    from vservo.vision.pose import pose_from_image
+    from vservo.vision.render import render_target
+
+    sc = load_scenario("thesis-pose1")
+    camera = Camera(cx=319.5, cy=239.5)
+    T = pose_from_xyz_rpy([0.0, 0.0, 0.15], np.radians([35.0, 0.0, 20.0]))
+    img = render_target(camera, T, sc.target)
+    _, raw = pose_from_image(img, camera, sc.target, correct_bias=False)
+    _, fixed = pose_from_image(img, camera, sc.target)
+    raw_t, raw_r = pose_error(raw.T_cam_obj, T)
+    fix_t, fix_r = pose_error(fixed.T_cam_obj, T)
+    assert fix_t < 0.2 * raw_t and fix_r < 0.2 * raw_r
+    assert fix_t < 2e-4 and math.degrees(fix_r) < 0.05

@@ -35,6 +35,7 @@ undistorts the centres with the camera model.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -205,6 +206,32 @@ def _mean_hue_deg(hue_cv: NDArray[np.uint8], weights: Array) -> float:
     return math.degrees(math.atan2(s, c)) % 360.0
 
 
+@functools.lru_cache(maxsize=64)
+def _hue_lut(hue_deg: float, tolerance_deg: float) -> NDArray[np.uint8]:
+    """256-entry table: 1 for OpenCV hues (degrees / 2) within ``tolerance_deg`` of ``hue_deg``."""
+    h = np.arange(256) * 2.0
+    d = np.abs((h - hue_deg + 180.0) % 360.0 - 180.0)
+    lut = (d <= tolerance_deg).astype(np.uint8)
+    lut.setflags(write=False)
+    return lut
+
+
+def _hue_of_bgr(bgr: Array) -> float:
+    """Hue (deg, 0-360) of one BGR colour (HSV definition)."""
+    b, g, r = (float(x) for x in bgr)
+    mx, mn = max(r, g, b), min(r, g, b)
+    c = mx - mn
+    if c <= 0.0:
+        return 0.0
+    if mx == r:
+        h = ((g - b) / c) % 6.0
+    elif mx == g:
+        h = (b - r) / c + 2.0
+    else:
+        h = (r - g) / c + 4.0
+    return 60.0 * h
+
+
 def _hue_mask(hue_cv: NDArray[np.uint8], hue_deg: float, tolerance_deg: float) -> NDArray[np.bool_]:
     """Pixels whose hue (OpenCV units, degrees / 2) is within ``tolerance_deg`` of ``hue_deg``."""
     d = (hue_cv.astype(np.int16) * 2 - round(hue_deg) + 180) % 360 - 180
@@ -212,9 +239,7 @@ def _hue_mask(hue_cv: NDArray[np.uint8], hue_deg: float, tolerance_deg: float) -
 
 
 # --------------------------------------------------------------------------- candidates
-def _candidates_blobs(
-    chroma: NDArray[np.uint8], hue: NDArray[np.uint8], opts: DetectOptions
-) -> list[_Candidate]:
+def _candidates_blobs(small: Any, chroma: Any, opts: DetectOptions) -> list[_Candidate]:
     k = opts.downsample
     mask = (chroma > opts.chroma_threshold).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -225,7 +250,8 @@ def _candidates_blobs(
         if area < min_area_small:
             continue
         win = labels[y : y + h, x : x + w] == i
-        hue_deg = _mean_hue_deg(hue[y : y + h, x : x + w][win], np.ones(int(win.sum())))
+        # Hue of the mean colour: mixing with the achromatic plate does not change it.
+        hue_deg = _hue_of_bgr(small[y : y + h, x : x + w][win].mean(axis=0))
         color = _hue_to_color(hue_deg, opts)
         if color is None:
             continue
@@ -306,12 +332,15 @@ def _refine(img: NDArray[np.uint8], cand: _Candidate, opts: DetectOptions) -> Ci
     m = opts.margin_px + opts.downsample
     u0, v0 = max(0, cand.box[0] - m), max(0, cand.box[1] - m)
     u1, v1 = min(W, cand.box[2] + m), min(H, cand.box[3] + m)
-    chroma_u8, hue = _chroma_hue(img[v0:v1, u0:u1])
-    chroma = chroma_u8.astype(np.float32)
-    same = _hue_mask(hue, opts.hues_deg[cand.color], opts.hue_tolerance_deg)
-    coloured = chroma_u8 > opts.chroma_threshold
+    hsv = cv2.cvtColor(img[v0:v1, u0:u1], cv2.COLOR_BGR2HSV)
+    hue, sat, val = cv2.split(hsv)
+    chroma: NDArray[np.float32] = np.asarray(
+        cv2.multiply(sat, val, scale=1.0 / 255.0, dtype=cv2.CV_32F), dtype=np.float32
+    )
+    same = cv2.LUT(hue, _hue_lut(opts.hues_deg[cand.color], opts.hue_tolerance_deg)).view(bool)
+    coloured = chroma > opts.chroma_threshold
     inside = coloured & same
-    if not np.any(inside):
+    if not inside.any():
         raise DetectionError(f"{cand.color} circle: candidate vanished at full resolution")
     # Plate level: the median chroma of the window's border; circle level: the median of the
     # coloured pixels of this hue.
@@ -322,17 +351,19 @@ def _refine(img: NDArray[np.uint8], cand: _Candidate, opts: DetectOptions) -> Ci
         raise DetectionError(f"{cand.color} circle: no contrast with the plate")
     d = opts.dead_zone
     scale = np.float32(1.0 / ((c_hi - c_lo) * (1.0 - 2.0 * d)))
-    w = np.clip((chroma - np.float32(c_lo + d * (c_hi - c_lo))) * scale, 0.0, 1.0)
+    w = chroma
+    np.subtract(w, np.float32(c_lo + d * (c_hi - c_lo)), out=w)
+    np.multiply(w, scale, out=w)
+    np.clip(w, 0.0, 1.0, out=w)
     # Pixels that are coloured with another hue belong to something else.
     w[coloured & ~same] = 0.0
-    w64 = w.astype(np.float64)
-    total = float(w64.sum())
+    col = w.sum(axis=0, dtype=np.float64)  # weight per column (u)
+    row = w.sum(axis=1, dtype=np.float64)  # weight per row (v)
+    total = float(col.sum())
     if total < 0.5 * opts.min_area_px:
         raise DetectionError(f"{cand.color} circle: too small ({total:.0f} px)")
     u = np.arange(u0, u1, dtype=np.float64)
     v = np.arange(v0, v1, dtype=np.float64)
-    col = w64.sum(axis=0)  # weight per column (u)
-    row = w64.sum(axis=1)  # weight per row (v)
     cu = float(col @ u) / total
     cv_ = float(row @ v) / total
     # The blob must not touch the image border (its centre would be wrong).
@@ -350,17 +381,23 @@ def _refine(img: NDArray[np.uint8], cand: _Candidate, opts: DetectOptions) -> Ci
     du, dv = u - cu, v - cv_
     suu = float(col @ (du * du)) / total
     svv = float(row @ (dv * dv)) / total
-    suv = float(dv @ (w64 @ du)) / total
+    suv = float(dv @ (w @ du.astype(np.float32)).astype(np.float64)) / total
     cov = np.array([[suu, suv], [suv, svv]])
     evals, evecs = np.linalg.eigh(cov)
     evals = np.maximum(evals, 1e-12)
     b_ax, a_ax = 2.0 * np.sqrt(evals)  # filled ellipse: variance = semi-axis^2 / 4
     angle = math.atan2(evecs[1, 1], evecs[0, 1])
-    inv = np.linalg.inv(cov).astype(np.float32)
-    du32, dv32 = du.astype(np.float32)[None, :], dv.astype(np.float32)[:, None]
-    md2 = inv[0, 0] * du32 * du32 + 2.0 * inv[0, 1] * du32 * dv32 + inv[1, 1] * dv32 * dv32
+    # Shape check on every other pixel: overlap of the blob with its moment ellipse.
+    inv = np.linalg.inv(cov)
+    du2 = du[::2].astype(np.float32)[None, :]
+    dv2 = dv[::2].astype(np.float32)[:, None]
+    md2 = (
+        np.float32(inv[0, 0]) * du2 * du2
+        + np.float32(2.0 * inv[0, 1]) * du2 * dv2
+        + np.float32(inv[1, 1]) * dv2 * dv2
+    )
     ell = md2 <= 4.0
-    hard = w > 0.5
+    hard = w[::2, ::2] > 0.5
     union = int(np.count_nonzero(ell | hard))
     iou = float(np.count_nonzero(ell & hard)) / union if union else 0.0
     if iou < opts.min_ellipse_iou:
@@ -421,7 +458,7 @@ def detect_circles(
     if opts.method == "hough":
         cands = _candidates_hough(chroma, hue, opts)
     else:
-        cands = _candidates_blobs(chroma, hue, opts)
+        cands = _candidates_blobs(small, chroma, opts)
     found: dict[str, CircleDetection] = {}
     missing: list[str] = []
     for color in colors:

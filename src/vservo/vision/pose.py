@@ -54,6 +54,9 @@ COPLANAR_TOL = 1e-9
 #: Levenberg-Marquardt refinement: iteration limit and tolerance (on the error change).
 REFINE_MAX_ITER = 50
 REFINE_EPS = 1e-12
+#: The second IPPE solution is refined only when its error is below this factor times the
+#: ambiguity threshold (refinement never brings a much worse solution back into contention).
+REFINE_ALTERNATIVE_FACTOR = 5.0
 
 
 @dataclass(frozen=True)
@@ -106,7 +109,7 @@ def _singular_values(X: Array) -> Array:
     return np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
 
 
-def _to_T(rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> Array:
+def _to_T(rvec: Any, tvec: Any) -> Array:
     R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))
     T = np.eye(4)
     T[:3, :3] = R
@@ -114,7 +117,7 @@ def _to_T(rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> Array:
     return T
 
 
-def _rms(camera: Camera, P: Array, uv: Array, rvec: Array, tvec: Array) -> float:
+def _rms(camera: Camera, P: Array, uv: Array, rvec: Any, tvec: Any) -> float:
     proj, _ = cv2.projectPoints(P, rvec, tvec, camera.K, camera.distortion)
     return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - uv) ** 2, axis=1))))
 
@@ -185,40 +188,47 @@ def estimate_pose(
     obj = np.ascontiguousarray(P.reshape(-1, 1, 3))
     img = np.ascontiguousarray(uv.reshape(-1, 1, 2))
     try:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, dist, flags=flag)
+        n, rvecs, tvecs, raw_errs = cv2.solvePnPGeneric(obj, img, K, dist, flags=flag)
     except cv2.error as exc:
         raise VisionError(f"pose: OpenCV solvePnPGeneric failed: {exc}") from None
     if n < 1:
         raise VisionError("pose: PnP found no solution")
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, REFINE_MAX_ITER, REFINE_EPS)
-    candidates: list[tuple[float, Array, float, Array]] = []  # refined, then raw IPPE
-    for rvec, tvec in zip(rvecs[:n], tvecs[:n], strict=True):
-        r0 = np.asarray(rvec, dtype=float).reshape(3, 1).copy()
-        t0 = np.asarray(tvec, dtype=float).reshape(3, 1).copy()
-        r, t = r0, t0
-        if refine:
-            r, t = cv2.solvePnPRefineLM(obj, img, K, dist, r0.copy(), t0.copy(), criteria=criteria)
-        T = _to_T(r, t)
-        if not np.all(np.isfinite(T)):
-            continue
-        candidates.append(
-            (_rms(camera, P, uv, r, t), T, _rms(camera, P, uv, r0, t0), _to_T(r0, t0))
-        )
-    if not candidates:
+    raw = []  # (RMS error px, rvec, tvec) of each solution as OpenCV returned it
+    for i in range(n):
+        r0 = np.asarray(rvecs[i], dtype=float).reshape(3, 1)
+        t0 = np.asarray(tvecs[i], dtype=float).reshape(3, 1)
+        if np.all(np.isfinite(r0)) and np.all(np.isfinite(t0)):
+            err = float(np.asarray(raw_errs).ravel()[i]) if raw_errs is not None else math.nan
+            if not math.isfinite(err):
+                err = _rms(camera, P, uv, r0, t0)
+            raw.append((err, r0, t0))
+    if not raw:
         raise VisionError("pose: PnP returned no finite solution")
-    candidates.sort(key=lambda c: c[0])
-    best_err, T_best = candidates[0][0], candidates[0][1]
-    if len(candidates) < 2:
+    raw.sort(key=lambda c: c[0])
+
+    def polish(r0: Any, t0: Any) -> tuple[float, Array]:
+        if not refine:
+            return _rms(camera, P, uv, r0, t0), _to_T(r0, t0)
+        r, t = cv2.solvePnPRefineLM(obj, img, K, dist, r0.copy(), t0.copy(), criteria=criteria)
+        return _rms(camera, P, uv, r, t), _to_T(r, t)
+
+    best_err, T_best = polish(raw[0][1], raw[0][2])
+    if len(raw) < 2:
         return PoseEstimate(T_best, best_err, False, None, math.inf, planar)
-    alt_err, T_alt = candidates[1][0], candidates[1][1]
+    raw_alt_err, r_alt, t_alt = raw[1]
+    threshold = ambiguity_ratio * max(best_err, noise_px)
+    if raw_alt_err > REFINE_ALTERNATIVE_FACTOR * threshold:
+        # Clearly worse: refining cannot make it competitive; report it as IPPE gave it.
+        return PoseEstimate(T_best, best_err, False, _to_T(r_alt, t_alt), raw_alt_err, planar)
+    alt_err, T_alt = polish(r_alt, t_alt)
     if _angle_deg(T_best, T_alt) <= min_rotation_deg:
-        # Both refinements fell into the same basin: there is no second minimum. Report the
-        # unrefined IPPE solution that fits worse as the alternative.
-        _, _, alt_err, T_alt = max(candidates[:2], key=lambda c: c[2])
-    ambiguous = bool(
-        alt_err < ambiguity_ratio * max(best_err, noise_px)
-        and _angle_deg(T_best, T_alt) > min_rotation_deg
-    )
+        # The refinement fell into the best one's basin: there is no second minimum. Report
+        # the unrefined IPPE solution as the alternative.
+        alt_err, T_alt = raw_alt_err, _to_T(r_alt, t_alt)
+    if _angle_deg(T_best, T_alt) <= min_rotation_deg:
+        return PoseEstimate(T_best, best_err, False, T_alt, alt_err, planar)
+    ambiguous = bool(alt_err < threshold)
     return PoseEstimate(T_best, best_err, ambiguous, T_alt, alt_err, planar)
 
 
@@ -227,14 +237,27 @@ def _angle_deg(T_a: Array, T_b: Array) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(R_rel)) - 1.0) / 2.0))))
 
 
+#: Iterations of the perspective-bias correction in :func:`pose_from_image`.
+BIAS_ITERATIONS = 2
+
+
 def pose_from_image(
     image: ArrayLike,
     camera: Camera,
     target: Any,
     *,
     detect_options: DetectOptions | None = None,
+    correct_bias: bool = True,
 ) -> tuple[Detections, PoseEstimate]:
     """Detect the target's circles in ``image`` and estimate ``T_cam_obj`` from their centres.
+
+    The detector reports the centre of each projected circle's region (the ellipse centre),
+    which is not the image of the circle's centre: the difference grows with the tilt and
+    with ``(r / Z)^2`` (0.02 px for the thesis's start view, up to 1.5 px for an 8 mm circle
+    15 cm away tilted 35 deg; ``docs/vision.md``). With ``correct_bias`` the pose is
+    re-estimated :data:`BIAS_ITERATIONS` times from the centres minus the bias that the
+    current pose predicts (:func:`vservo.vision.render.projected_ellipse_centres` minus
+    the projected centres), which removes it.
 
     Parameters
     ----------
@@ -244,13 +267,17 @@ def pose_from_image(
         The camera that took it (intrinsics, distortion); the detected centres are distorted
         pixels and OpenCV undistorts them.
     target:
-        A :class:`vservo.scenario.Target`: ``points_m`` (N, 3) and their ``colors``.
+        A :class:`vservo.scenario.Target`: ``points_m`` (N, 3), ``colors``,
+        ``circle_radius_m``.
     detect_options:
         Options of :func:`vservo.vision.detect.detect_circles`.
+    correct_bias:
+        Remove the ellipse-centre (perspective) bias as above.
 
     Returns
     -------
     (Detections, PoseEstimate)
+        The detections (uncorrected centres) and the pose.
 
     Raises
     ------
@@ -261,4 +288,16 @@ def pose_from_image(
     """
     detections = detect_circles(image, tuple(target.colors), options=detect_options)
     uv = detections.uv(tuple(target.colors))
-    return detections, estimate_pose(camera, uv, target.points_m)
+    P = np.asarray(target.points_m, dtype=float)
+    est = estimate_pose(camera, uv, P)
+    if correct_bias:
+        from vservo.camera import project_points
+        from vservo.vision.render import projected_ellipse_centres
+
+        for _ in range(BIAS_ITERATIONS):
+            bias = (
+                projected_ellipse_centres(camera, est.T_cam_obj, target)
+                - project_points(camera, est.T_cam_obj, P)[0]
+            )
+            est = estimate_pose(camera, uv - bias, P)
+    return detections, est
