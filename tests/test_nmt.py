@@ -156,6 +156,20 @@ def test_nmt_uses_the_configured_vision_latency() -> None:
     assert r.convergence_time_s == pytest.approx(0.5 + r.extra["trajectory_duration_s"], abs=1e-9)
 
 
+def test_nmt_default_latency_is_the_stated_constant_so_runs_repeat() -> None:
+    from vservo.control.nmt import DEFAULT_VISION_LATENCY_S
+
+    sc = load_scenario("thesis-pose1")
+    a, b = simulate_scenario(sc, "nmt"), simulate_scenario(sc, "nmt")
+    assert a.extra["vision_latency_s"] == DEFAULT_VISION_LATENCY_S
+    assert a.convergence_time_s == b.convergence_time_s
+    # an explicit 0 means no latency, not "use the default"
+    from vservo.sim.run import scenario_options
+
+    r = simulate_scenario(sc, "nmt", scenario_options(sc, {"vision_latency_s": 0.0}))
+    assert r.extra["vision_latency_s"] == 0.0
+
+
 @pytest.mark.parametrize("name", ["thesis-pose1", "thesis-pose2"])
 def test_nmt_far_faster_than_closed_loop_and_pbvs_slowest(name: str) -> None:
     sc = load_scenario(name)

@@ -57,6 +57,13 @@ def _add_options(p: argparse.ArgumentParser) -> None:
         metavar="MU",
         help="damped least squares mu (dimensionless; 0: pseudo-inverse)",
     )
+    g.add_argument(
+        "--vision-latency-s",
+        type=float,
+        metavar="S",
+        help="nmt / fast: time from image to motion charged before the first move (s; "
+        "default 0.04, one webcam frame)",
+    )
     p.add_argument(
         "--vision",
         choices=("ideal", "rendered"),
@@ -110,6 +117,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         "rotation": args.rotation,
         "adaptive_gain": None if args.adaptive_gain is None else tuple(args.adaptive_gain),
         "damping": args.damping,
+        "vision_latency_s": args.vision_latency_s,
     }
 
 

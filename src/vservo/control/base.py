@@ -77,7 +77,8 @@ class ServoOptions:
     damping:
         mu of the damped least squares ``J^T (J J^T + mu^2 I)^-1`` (0: plain pseudo-inverse).
     vision_latency_s:
-        Time (s) an image takes to be processed; used by look-then-move controllers.
+        Time (s) from taking an image to acting on it, charged by look-then-move controllers;
+        None: their stated default (:data:`vservo.control.nmt.DEFAULT_VISION_LATENCY_S`).
     extra:
         Options of plug-in controllers, passed through unchecked.
     """
@@ -88,7 +89,7 @@ class ServoOptions:
     rotation: str = "thetau"
     adaptive_gain: tuple[float, float, float] | None = None
     damping: float = 0.0
-    vision_latency_s: float = 0.0
+    vision_latency_s: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -99,7 +100,9 @@ class ServoOptions:
         _choice("rotation", self.rotation, ("thetau", "rpy"))
         if not (math.isfinite(self.damping) and self.damping >= 0):
             raise InputError(f"damping must be >= 0, got {self.damping!r}")
-        if not (math.isfinite(self.vision_latency_s) and self.vision_latency_s >= 0):
+        if self.vision_latency_s is not None and not (
+            math.isfinite(self.vision_latency_s) and self.vision_latency_s >= 0
+        ):
             raise InputError(f"vision_latency_s must be >= 0, got {self.vision_latency_s!r}")
         if self.adaptive_gain is not None:
             g = tuple(float(x) for x in self.adaptive_gain)

@@ -499,7 +499,7 @@ class FastController(BaseController):
             return cmd
         self._started = True
         self.planning_time_s = time.perf_counter() - t0
-        self.latency_s = latency_s(self.options, self.planning_time_s)
+        self.latency_s = latency_s(self.options)
         if isinstance(cmd, TwistCommand):
             return TwistCommand(cmd.twist_cam, delay_s=self.latency_s)
         return JointVelocityCommand(cmd.qd, delay_s=self.latency_s)

@@ -264,10 +264,19 @@ def plan_screw(robot: FreeCamera, T_cam_obj: ArrayLike, T_camd_obj: ArrayLike) -
 
 
 # --------------------------------------------------------------------------- controller
-def latency_s(options: ServoOptions, measured_s: float) -> float:
-    """The vision latency charged to a look-then-move: ``vision_latency_s`` if > 0, else the
-    measured planning time (PnP, IK and trajectory on this machine), in s."""
-    return options.vision_latency_s if options.vision_latency_s > 0 else measured_s
+#: Vision latency (s) charged to a look-then-move when ``[controller] vision_latency_s`` is not
+#: given: one webcam frame at 25 fps (capture and transfer, 40 ms), which also covers the
+#: detection and pose (about 3 ms, ``bench/vision.py``) and the plan (about 2 ms,
+#: ``bench/nmt.py``) on this project's 2-core machine. A stated constant, so runs repeat.
+DEFAULT_VISION_LATENCY_S = 0.04
+
+
+def latency_s(options: ServoOptions) -> float:
+    """The vision latency (s) charged to a look-then-move: ``vision_latency_s`` when given,
+    else :data:`DEFAULT_VISION_LATENCY_S`."""
+    if options.vision_latency_s is None:
+        return DEFAULT_VISION_LATENCY_S
+    return options.vision_latency_s
 
 
 class NMTController(BaseController):
@@ -317,7 +326,7 @@ class NMTController(BaseController):
             obs.q,
         )
         self.planning_time_s = time.perf_counter() - t0
-        self.latency_s = latency_s(self.options, self.planning_time_s)
+        self.latency_s = latency_s(self.options)
         return TrajectoryCommand(self.plan.trajectory, delay_s=self.latency_s)
 
     def _update_free(self, obs: Observation, robot: FreeCamera) -> Command | None:
@@ -327,7 +336,7 @@ class NMTController(BaseController):
             est = estimate_pose(ctx.belief.camera, obs.uv_px, ctx.belief.points_obj_m)
             self.screw = plan_screw(robot, est.T_cam_obj, ctx.goal.T_camd_obj)
             self.planning_time_s = time.perf_counter() - t0
-            self.latency_s = latency_s(self.options, self.planning_time_s)
+            self.latency_s = latency_s(self.options)
             self._t_move0 = obs.t_s + self.latency_s
             if self.screw.duration_s == 0.0:
                 return TwistCommand(
