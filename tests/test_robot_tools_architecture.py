@@ -55,11 +55,16 @@ def _layer_of(module: str, table: dict[str, int]) -> int | None:
     return table.get(parts[0])
 
 
-def _runtime_imports(path: Path) -> set[str]:
+def _runtime_imports(path: Path, *, type_checking: bool = False) -> set[str]:
+    """vservo modules ``path`` imports (``type_checking``: also those for annotations only)."""
     tree = ast.parse(path.read_text())
     skip: set[int] = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+        if (
+            not type_checking
+            and isinstance(node, ast.If)
+            and "TYPE_CHECKING" in ast.unparse(node.test)
+        ):
             for sub in node.body:
                 for inner in ast.walk(sub):
                     skip.add(id(inner))
@@ -134,3 +139,63 @@ def test_figures_have_their_sources_beside_them():
     text = DOC.read_text()
     for ref in re.findall(r"\(figures/([^)]+)\)", text):
         assert (FIGURES / ref).exists(), f"docs/architecture.md links a missing figures/{ref}"
+
+
+#: Which node of docs/figures/architecture.dot draws which modules (most specific first).
+DOT_NODES = (
+    ("cli.", "cli"),
+    ("__main__", "cli"),
+    ("report.", "report"),
+    ("hardware.experiment", "experiment"),
+    ("vision.in_the_loop", "sim"),
+    ("sim.", "sim"),
+    ("hardware.driver", "hw_io"),
+    ("hardware.emulator", "hw_io"),
+    ("hardware.capture", "hw_io"),
+    ("hardware.", "hw_pure"),
+    ("control.", "control"),
+    ("vision.", "vision"),
+    ("scenario", "scenario"),
+    ("trajectory", "trajectory"),
+    ("robots.", "robots"),
+    ("camera", "camera"),
+)
+
+
+def _dot_node(module: str) -> str | None:
+    if module in ("", "errors", "geometry"):
+        return None  # the package root; the foundations every module may import
+    for prefix, node in DOT_NODES:
+        if module == prefix.rstrip(".") or module.startswith(prefix):
+            return node
+    return f"<no node for {module}>"
+
+
+def _dot_edges() -> set[tuple[str, str]]:
+    text = (FIGURES / "architecture.dot").read_text()
+    edges: set[tuple[str, str]] = set()
+    pattern = r"^\s*(\w+)\s*->\s*(\{[^}]*\}|\w+)\s*(\[[^\]]*\])?;"
+    for src, dst, attrs in re.findall(pattern, text, re.M):
+        if "invis" in attrs:
+            continue
+        for d in dst.strip("{}").split():
+            edges.add((src, d))
+    return edges
+
+
+def test_the_import_graph_figure_draws_the_imports_as_they_are():
+    # Imports for annotations count here: they are dependencies on the types (drawn dashed
+    # where they point upward).
+    code: set[tuple[str, str]] = set()
+    for path in SOURCES:
+        src = _dot_node(_module_name(path))
+        for mod in _runtime_imports(path, type_checking=True):
+            dst = _dot_node(mod)
+            if src and dst and src != dst:
+                code.add((src, dst))
+    drawn = _dot_edges()
+    assert not {e for e in code if e[0].startswith("<") or e[1].startswith("<")}
+    missing, stale = sorted(code - drawn), sorted(drawn - code)
+    assert not missing and not stale, (
+        f"docs/figures/architecture.dot: add {missing}, remove {stale}; then re-render it"
+    )
