@@ -41,17 +41,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     print(f"== vservo compare {DEMO_SCENARIO} --plots {out} --json {out / 'compare.json'}")
-    compare_args = argparse.Namespace(
-        scenario=DEMO_SCENARIO,
-        controllers=None,
-        gain=None,
-        interaction=None,
-        depth=None,
-        rotation=None,
-        adaptive_gain=None,
-        damping=None,
-        vision=None,
-        json=str(out / "compare.json"),
-        plots=str(out),
+    from vservo.cli import build_parser
+
+    # Parse the same words a user would type, so every option keeps its default.
+    compare_args = build_parser().parse_args(
+        ["compare", DEMO_SCENARIO, "--plots", str(out), "--json", str(out / "compare.json")]
     )
     return cmd_compare(compare_args)
