@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import matplotlib.image as mpimg
 import numpy as np
@@ -228,3 +229,15 @@ def test_every_figure_axis_has_a_unit(rvm1):
     runs = [track_resolved_rate(rvm1, path), track_ik(rvm1, path)]
     for fig in build_tracking_figures(rvm1, runs).values():
         _all_axes_have_units(fig)
+
+
+def test_workspace_of_a_robot_file(tmp_path, capsys):
+    # The RV-M1 with the shoulder limited to [20, 100] deg: no horizontal upper arm, so the
+    # farthest flange point is a2 cos(20 deg) + a3 + d5 (forearm and hand horizontal).
+    src = Path(__file__).resolve().parents[1] / "src/vservo/robots/data/rv-m1.toml"
+    f = tmp_path / "arm.toml"
+    f.write_text(src.read_text().replace("q_min_deg = -30.0", "q_min_deg = 20.0"))
+    assert main(["robot", "workspace", str(f), "--samples", "15", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    expected = 0.250 * math.cos(math.radians(20.0)) + 0.160 + 0.072
+    assert data["flange"]["radius_max_m"] == pytest.approx(expected, abs=1e-6)
