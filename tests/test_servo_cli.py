@@ -146,3 +146,13 @@ def test_demo_runs_compare_into_out(capsys: pytest.CaptureFixture[str], tmp_path
     assert {d["controller"] for d in data} >= {"ibvs", "pbvs", "hvs"}
     _check_png(tmp_path / "thesis-pose1_convergence_times.png")
     assert code == (0 if all(d["converged"] for d in data) else 1)
+
+
+def test_simulate_nmt_plots_include_the_move_figures(tmp_path, capsys):
+    from vservo.cli import main
+
+    assert main(["simulate", "thesis-pose1", "--controller", "nmt", "--plots", str(tmp_path)]) == 0
+    capsys.readouterr()
+    for name in ("joint_profiles", "camera_path", "image_before_after", "image", "joints"):
+        path = tmp_path / f"thesis-pose1_nmt_{name}.png"
+        assert path.stat().st_size > 10_000, name

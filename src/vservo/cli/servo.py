@@ -16,6 +16,7 @@ from typing import Any, TextIO
 
 from vservo.cli.common import add_json_option, float_list, write_json
 from vservo.errors import EXIT_OK, EXIT_TASK_FAILED, InputError
+from vservo.scenario import load_scenario
 
 #: The thesis's simulated convergence times (s), Table 5.1, for controllers that do not
 #: register their own.
@@ -186,15 +187,27 @@ def _out_stream(args: argparse.Namespace) -> TextIO:
     return sys.stderr if args.json == "-" else sys.stdout
 
 
+def _plot(result: Any, scenario_ref: str, out_dir: str) -> list[Path]:
+    """The figures of one run; look-then-move runs also get the NMT move figures."""
+    from vservo.report.servo_figures import plot_run
+
+    scenario = load_scenario(scenario_ref)
+    paths = plot_run(result, out_dir, colors=scenario.target.colors)
+    if "trajectory_duration_s" in result.extra:
+        from vservo.report.nmt_figures import plot_nmt
+
+        arm = scenario.arm if scenario.is_arm else None
+        paths += plot_nmt(result, arm, out_dir, colors=scenario.target.colors)
+    return paths
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     (result,) = run_controllers(args.scenario, [args.controller], _overrides(args), args.vision)
     out = _out_stream(args)
     thesis = thesis_times().get(args.controller) if result.scenario.startswith("thesis-") else None
     print(format_summary(result, thesis), file=out)
     if args.plots:
-        from vservo.report.servo_figures import plot_run
-
-        paths = plot_run(result, args.plots)
+        paths = _plot(result, args.scenario, args.plots)
         print(f"  figures: {len(paths)} PNG files in {args.plots}", file=out)
     if args.json:
         write_json(result.to_dict(), args.json)
@@ -226,11 +239,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for r in failed:
         print(f"  {r.controller}: {r.message}", file=out)
     if args.plots:
-        from vservo.report.servo_figures import plot_convergence_times, plot_run
+        from vservo.report.servo_figures import plot_convergence_times
 
         n = 0
         for r in results:
-            n += len(plot_run(r, args.plots))
+            n += len(_plot(r, args.scenario, args.plots))
         plot_convergence_times(
             results,
             Path(args.plots) / f"{results[0].scenario}_convergence_times.png",
