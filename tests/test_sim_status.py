@@ -253,3 +253,28 @@ def test_twist_command_on_the_arm_realises_the_camera_twist() -> None:
     assert r.qd is not None
     # The RV-M1 can move along and about its optical axis in this pose (roll joint, arm plane).
     np.testing.assert_allclose(r.twist_cam[0], v, atol=1e-6)
+
+
+def test_a_plan_out_of_reach_ends_unreachable():
+    """An UnreachableError raised by a controller's plan ends the run with its own status."""
+    from vservo.control.base import BaseController
+    from vservo.errors import UnreachableError
+    from vservo.scenario import load_scenario
+    from vservo.sim import simulate_scenario
+    from vservo.sim.result import Status
+    from vservo.sim.run import scenario_options, settings_from_scenario, simulate
+    from vservo.sim.world import build_world
+
+    class OutOfReach(BaseController):
+        name = "out-of-reach"
+
+        def update(self, obs):
+            raise UnreachableError("pose out of reach: 0.120 m missing", missing_m=0.12)
+
+    sc = load_scenario("thesis-pose1")
+    opts = scenario_options(sc)
+    r = simulate(build_world(sc), OutOfReach(opts), settings_from_scenario(sc, opts))
+    assert r.status is Status.UNREACHABLE
+    assert "planned pose unreachable at t = 0.000 s" in r.message and "0.120 m" in r.message
+    assert not r.converged
+    assert simulate_scenario(sc, "nmt").status is Status.CONVERGED

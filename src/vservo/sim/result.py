@@ -23,6 +23,7 @@ class Status(enum.Enum):
     JOINT_LIMIT = "joint_limit"  #: a joint would have crossed its limit
     SINGULAR = "singular"  #: the task Jacobian lost rank (and no damping was set)
     DIVERGED = "diverged"  #: the error grew without bound, or a non-finite command
+    UNREACHABLE = "unreachable"  #: the controller planned a pose the arm cannot reach
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ from vservo.control.base import (
     TwistCommand,
     make_controller,
 )
-from vservo.errors import InputError, VisionError
+from vservo.errors import InputError, UnreachableError, VisionError
 from vservo.geometry import invert, twist_transform
 from vservo.robots import FreeCamera, SerialArm
 from vservo.scenario import Scenario
@@ -426,6 +426,10 @@ def simulate(
                 except VisionError as exc:
                     raise _Stop(
                         Status.FEATURES_LOST, f"vision failed at t = {t:.3f} s: {exc}"
+                    ) from None
+                except UnreachableError as exc:  # a look-then-move plan out of reach
+                    raise _Stop(
+                        Status.UNREACHABLE, f"planned pose unreachable at t = {t:.3f} s: {exc}"
                     ) from None
                 if cmd is not None and cmd.delay_s > 0:
                     pending = cmd
