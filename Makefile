@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 LINTED := $(wildcard src tests bench examples)
 
-.PHONY: demo test bench lint typecheck demo-robot clean
+.PHONY: demo test bench demo-robot clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)

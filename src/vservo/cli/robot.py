@@ -21,7 +21,11 @@ ROBOT_HELP = "built-in model (rv-m1, puma560, free-camera) or path to a robot TO
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("robot", help="arm models: show, fk, ik", description="Arm models.")
+    p = sub.add_parser(
+        "robot",
+        help="arm models: show, fk, ik, workspace, draw, track",
+        description="Arm models: kinematics, workspace, drawings, Cartesian tracking.",
+    )
     rsub = p.add_subparsers(dest="robot_command", metavar="SUBCOMMAND", required=True)
 
     show = rsub.add_parser("show", help="print a model's DH table and limits")
