@@ -12,8 +12,11 @@ from vservo.sim.result import Status
 from vservo.vision.in_the_loop import make_measure_rendered, measure_rendered
 from vservo.vision.render import RenderOptions
 
-#: The rendered run's final pixel error may exceed the ideal run's by this much (px).
-FINAL_ERROR_MARGIN_PX = 0.3
+#: The rendered run's final pixel error may exceed the ideal run's by this much (px). IBVS
+#: closes the loop on the image, so only the detector's noise remains; NMT is open-loop: its
+#: final error is the pose error of the one image it plans from (0.09 px noise-free, 0.08 to
+#: 0.3 px with 2 grey levels of sensor noise over seeds).
+FINAL_ERROR_MARGIN_PX = {"ibvs": 0.1, "nmt": 0.5}
 
 
 def _rendered(name: str):
@@ -31,7 +34,10 @@ def test_thesis_pose1_converges_with_rendered_vision(controller: str) -> None:
     ideal = simulate_scenario(ideal_sc, controller)
     rendered = simulate_scenario(rendered_sc, controller)
     assert rendered.status is Status.CONVERGED, rendered.message
-    assert rendered.final_pixel_error_px < ideal.final_pixel_error_px + FINAL_ERROR_MARGIN_PX
+    assert (
+        rendered.final_pixel_error_px
+        < ideal.final_pixel_error_px + FINAL_ERROR_MARGIN_PX[controller]
+    )
     assert rendered.convergence_time_s == pytest.approx(ideal.convergence_time_s, rel=0.1)
 
 

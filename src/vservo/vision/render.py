@@ -190,6 +190,12 @@ class PlaneMap:
 
     def jacobian(self, sl: tuple[slice, slice]) -> tuple[Array, Array, Array, Array]:
         """``(dX/du, dX/dv, dY/du, dY/dv)`` (m/px) on the window ``sl``, central differences."""
+        return self.window_and_jacobian(sl)[3]
+
+    def window_and_jacobian(
+        self, sl: tuple[slice, slice]
+    ) -> tuple[Array, Array, Any, tuple[Array, Array, Array, Array]]:
+        """:meth:`window` and :meth:`jacobian` together, from one evaluation of the rays."""
         h, w = self.shape
         v0, v1 = max(0, sl[0].start - 1), min(h, sl[0].stop + 1)
         u0, u1 = max(0, sl[1].start - 1), min(w, sl[1].stop + 1)
@@ -197,13 +203,14 @@ class PlaneMap:
             slice(sl[0].start - v0, sl[0].stop - v0),
             slice(sl[1].start - u0, sl[1].stop - u0),
         )
-        X, Y, _ = self.window((slice(v0, v1), slice(u0, u1)))
+        X, Y, valid = self.window((slice(v0, v1), slice(u0, u1)))
         if X.shape[0] < 2 or X.shape[1] < 2:
             z = np.zeros((sl[0].stop - sl[0].start, sl[1].stop - sl[1].start))
-            return z, z, z, z
+            return X[inner], Y[inner], valid[inner], (z, z, z, z)
         dXdv, dXdu = cast(list[Array], np.gradient(X))
         dYdv, dYdu = cast(list[Array], np.gradient(Y))
-        return dXdu[inner], dXdv[inner], dYdu[inner], dYdv[inner]
+        jac = (dXdu[inner], dXdv[inner], dYdu[inner], dYdv[inner])
+        return X[inner], Y[inner], valid[inner], jac
 
 
 def plane_map(
@@ -437,14 +444,14 @@ def render_target(
         sl = _circle_window(camera, T, centre, radius)
         if sl is None:
             continue
-        X, Y, valid = pm.window(sl)
+        X, Y, valid, jac = pm.window_and_jacobian(sl)
         dx = X - centre[0]
         dy = Y - centre[1]
         rho = np.hypot(dx, dy)
         with np.errstate(divide="ignore", invalid="ignore"):
             gx = np.where(rho > 0, dx / rho, 1.0)
             gy = np.where(rho > 0, dy / rho, 0.0)
-        cov = _coverage(rho - radius, gx, gy, pm.jacobian(sl), valid)
+        cov = _coverage(rho - radius, gx, gy, jac, valid)
         _blend(img[sl], cov, opts.circle_bgr[color])
     return _finish(img, opts, rng)
 
