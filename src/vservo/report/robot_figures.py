@@ -68,6 +68,9 @@ def _occupancy(ax: Any, xy: Array, color: str, label: str, *, cell: float = CELL
     filled = binary_closing(np.pad(H > 0, 2), iterations=2)[2:-2, 2:-2]
     mask = np.ma.masked_where(~filled.T, np.ones_like(H.T))
     ax.pcolormesh(xe, ye, mask, cmap=ListedColormap([color]), alpha=0.45, shading="flat")
+    # The boundary of the shaded region, at the cell centres.
+    xc, yc = 0.5 * (xe[:-1] + xe[1:]), 0.5 * (ye[:-1] + ye[1:])
+    ax.contour(xc, yc, filled.T.astype(float), levels=[0.5], colors=[color], linewidths=0.9)
     return Patch(color=color, alpha=0.45, label=label)
 
 
@@ -121,17 +124,32 @@ def build_workspace_figure(
         ax_s.axhline(z_lim, color="tab:blue", linestyle=":", linewidth=0.8)
     ax_s.axvline(0.0, color="0.3", linewidth=0.8)
     ax_s.axhline(0.0, color="0.5", linewidth=1.5)
+    # The analytic extremes of the flange (farthest, highest, lowest), at their joint vectors.
+    ext = np.array([_arm_plane(arm, qe) for qe in (fr.q_radius_max, fr.q_z_max, fr.q_z_min)])
+    ax_s.plot(
+        ext[:, 0, -1],
+        ext[:, 1, -1],
+        "D",
+        color="tab:red",
+        markersize=5,
+        label="flange extremes (reach, z max, z min)",
+    )
     r, z = _arm_plane(arm, qa)
     ax_s.plot(r, z, "-o", color="k", linewidth=2.2, markersize=4, label="arm at --q-deg")
     ax_s.set_xlabel("radial distance in the arm plane [m] (negative: behind the waist axis)")
     ax_s.set_ylabel("height z above the base [m]")
+    pad = 0.05 * max(fr.radius_max_m, fr.z_max_m - fr.z_min_m)
+    ax_s.set_xlim(min(fr.radial_min_m, float(r.min()), 0.0) - pad, fr.radial_max_m + pad)
+    ax_s.set_ylim(min(fr.z_min_m, 0.0) - pad, fr.z_max_m + pad)
     ax_s.set_aspect("equal")
     ax_s.set_title(
         f"side section: flange reach {fr.radius_max_m:.3f} m, "
         f"z {fr.z_min_m:.3f} .. {fr.z_max_m:.3f} m"
     )
     handles = [*shaded, *ax_s.get_legend_handles_labels()[0]]
-    ax_s.legend(handles=handles, loc="lower left", fontsize=8)
+    ax_s.legend(
+        handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=2, fontsize=8
+    )
 
     # --- top view: the section swept over the waist range
     rng = np.random.default_rng(0)
@@ -164,7 +182,9 @@ def build_workspace_figure(
     )
     ax_t.legend(
         handles=[top, *ax_t.get_legend_handles_labels()[0]],
-        loc="lower left",
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.1),
+        ncols=2,
         fontsize=8,
     )
     fig.suptitle(title or f"{ws.arm_name}: reachable workspace (joint limits applied)")
