@@ -219,3 +219,13 @@ def test_rotated_target_identifies_colours() -> None:
     for T in (T0, T1):
         det = detect_circles(render_target(PINHOLE, T, TARGET), COLORS)
         assert np.max(np.abs(det.uv(COLORS) - true_centres(PINHOLE, T))) < CLEAN_TOL_PX
+
+
+def test_clutter_of_the_same_colour_that_is_not_an_ellipse_is_ignored() -> None:
+    """A red L-shaped object beside the plate: the shape check leaves the red circle alone."""
+    T = pose_from_xyz_rpy([0, 0, 0.3], [0, 0, 0])
+    img = render_target(PINHOLE, T, TARGET)
+    cv2.rectangle(img, (40, 40), (110, 55), (40, 40, 210), -1)
+    cv2.rectangle(img, (40, 40), (55, 120), (40, 40, 210), -1)
+    det = detect_circles(img, COLORS)
+    assert np.max(np.abs(det.uv(COLORS) - true_centres(PINHOLE, T))) < CLEAN_TOL_PX

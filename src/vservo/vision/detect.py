@@ -20,7 +20,8 @@ value), in which every coloured circle stands out from the achromatic plate and 
    anti-aliased or blurred edge) and ``d`` = :attr:`DetectOptions.dead_zone` removes the sensor
    noise floor symmetrically about one half (so it adds no first-order bias);
 4. **checks**, each an explicit :class:`~vservo.errors.DetectionError` naming the colour: no
-   candidate (``"red circle not found"``), two candidates (``"ambiguous"``), the blob touching
+   candidate (``"red circle not found"``), two candidates that both pass the shape checks
+   (``"ambiguous"``; candidates that fail them are dropped first), the blob touching
    the image border (``"cut by the image border"``), or a blob that is not an ellipse
    (intersection over union with its moment ellipse below
    :attr:`DetectOptions.min_ellipse_iou`: partly occluded).
@@ -57,6 +58,10 @@ HUE_DEG: dict[str, float] = {
     "blue": 225.0,
     "magenta": 300.0,
 }
+
+
+#: Inverse accumulator resolution of ``HOUGH_GRADIENT_ALT`` (OpenCV's recommended value).
+HOUGH_DP = 1.5
 
 
 @dataclass(frozen=True)
@@ -270,7 +275,7 @@ def _candidates_hough(
     circles = cv2.HoughCircles(
         chroma,
         cv2.HOUGH_GRADIENT_ALT,
-        dp=1.5,
+        dp=HOUGH_DP,
         minDist=max(2.0, opts.min_radius_px / k),
         param1=opts.hough_canny_high,
         param2=opts.hough_perfectness,
@@ -289,7 +294,14 @@ def _candidates_hough(
         area = int(win.sum())
         if area * k * k < opts.min_area_px:
             continue
-        hue_deg = _mean_hue_deg(hue[v0:v1, u0:u1][win], np.ones(area))
+        # The colour from the disc's inner half only (the window may reach a neighbour).
+        ri = max(1.0, 0.5 * r)
+        c0, c1 = max(0, int(y - ri)), min(h_img, math.ceil(y + ri) + 1)
+        r0, r1 = max(0, int(x - ri)), min(w_img, math.ceil(x + ri) + 1)
+        core = coloured[c0:c1, r0:r1]
+        if not core.any():
+            continue
+        hue_deg = _mean_hue_deg(hue[c0:c1, r0:r1][core], np.ones(int(core.sum())))
         color = _hue_to_color(hue_deg, opts)
         if color is None:
             continue
@@ -466,13 +478,26 @@ def detect_circles(
         if not mine:
             missing.append(color)
             continue
-        if len(mine) > 1:
-            where = ", ".join(
-                f"({0.5 * (c.box[0] + c.box[2]):.0f}, {0.5 * (c.box[1] + c.box[3]):.0f}) px"
-                for c in mine
-            )
-            raise DetectionError(f"{color} circle is ambiguous: {len(mine)} candidates at {where}")
-        found[color] = _refine(img, mine[0], opts)
+        if len(mine) == 1:
+            found[color] = _refine(img, mine[0], opts)
+            continue
+        # Several candidates of one colour: keep those that pass the shape checks; exactly
+        # one must remain, else the colour is ambiguous (never guess).
+        good: list[CircleDetection] = []
+        first_error: DetectionError | None = None
+        for c in mine:
+            try:
+                good.append(_refine(img, c, opts))
+            except DetectionError as exc:
+                first_error = first_error or exc
+        if len(good) == 1:
+            found[color] = good[0]
+        elif not good:
+            assert first_error is not None
+            raise first_error
+        else:
+            where = ", ".join(f"({g.centre_px[0]:.0f}, {g.centre_px[1]:.0f}) px" for g in good)
+            raise DetectionError(f"{color} circle is ambiguous: {len(good)} candidates at {where}")
     if missing:
         seen = ", ".join(found) or "none of the others"
         raise DetectionError(
