@@ -334,6 +334,14 @@ def test_path_file_errors_name_the_problem(tmp_path, name, text, match):
         load_path_file(f)
 
 
+def test_a_speed_on_top_of_the_times_is_refused(tmp_path):
+    f = tmp_path / "timed.csv"
+    f.write_text("t_s,x_m,y_m,z_m\n0,0,0.3,0.2\n1,0,0.3,0.1\n")
+    assert load_path_file(f).duration_s == pytest.approx(1.0)
+    with pytest.raises(InputError, match="the points give t_s"):
+        load_path_file(f, speed_m_s=0.1)
+
+
 def test_polyline_rejects_bad_input():
     with pytest.raises(InputError, match="K >= 2"):
         polyline_path([[0.0, 0.3, 0.2]])

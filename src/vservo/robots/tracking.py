@@ -444,8 +444,8 @@ def load_path_file(
     yaw_deg`` (``x_m, y_m, z_m`` required; ``t_s`` optional; the three angles together or not
     at all), one point per row, ``#`` comment lines ignored.
 
-    ``speed_m_s`` / ``ramp_s`` given here override the file's values. Errors name the file,
-    the point (1-based) and the field.
+    ``speed_m_s`` / ``ramp_s`` given here override the file's values; a speed together with
+    times is refused. Errors name the file, the point (1-based) and the field.
     """
     p = Path(path)
     try:
@@ -518,6 +518,11 @@ def load_path_file(
             raise InputError(f"{p}: needs at least two points")
     else:
         raise InputError(f"{p}: path files must end in .toml or .csv")
+    if times is not None and (speed_m_s is not None or file_speed is not None):
+        raise InputError(
+            f"{p}: the points give t_s, so a speed cannot apply: drop speed_m_s "
+            "(or --speed-m-s), or the times"
+        )
     speed = speed_m_s if speed_m_s is not None else file_speed
     ramp = ramp_s if ramp_s is not None else file_ramp
     for key, val in (("speed_m_s", speed), ("ramp_s", ramp)):
