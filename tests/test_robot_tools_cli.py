@@ -118,6 +118,13 @@ def test_draw_at_joint_angles(tmp_path, capsys):
     _png_ok(out)
 
 
+def test_draw_outside_the_limits_is_drawn_and_said(tmp_path, capsys):
+    out = tmp_path / "arm.png"
+    assert main(["robot", "draw", "rv-m1", "--q-deg", "0,0,30,0,0", "--out", str(out)]) == 0
+    assert "outside the joint limits" in capsys.readouterr().out
+    _png_ok(out)
+
+
 def test_draw_all_ik_solutions_marks_those_outside_limits(tmp_path, capsys):
     out = tmp_path / "ik.png"
     rc = main(["robot", "draw", "rv-m1", "--ik-pose", "0.1,0.3,0.2,180,0,0", "--out", str(out)])

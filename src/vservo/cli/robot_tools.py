@@ -146,11 +146,11 @@ def _floats(text: str, *, n: int | None, what: str) -> list[float]:
         raise InputError(str(exc)) from None
 
 
-def _q(arm: SerialArm, text: str | None, what: str) -> np.ndarray:
+def _q(arm: SerialArm, text: str | None, what: str, *, limits: bool = True) -> np.ndarray:
     if text is None:
         return np.zeros(arm.dof)
     q = np.radians(_floats(text, n=arm.dof, what=what))
-    return arm.check_limits(q, what)
+    return arm.check_limits(q, what) if limits else arm.check_q(q, what)
 
 
 def _quiet(args: argparse.Namespace) -> bool:
@@ -205,8 +205,11 @@ def cmd_draw(args: argparse.Namespace) -> int:
     if args.ik_pose is None:
         if args.q_deg is None:
             raise InputError("robot draw: give --q-deg (degrees) or --ik-pose")
-        q = _q(arm, args.q_deg, "--q-deg")
-        arm_figure(arm, [q], out, labels=["--q-deg"])
+        q = _q(arm, args.q_deg, "--q-deg", limits=False)  # drawn in red when outside
+        inside = arm.within_limits(q)
+        arm_figure(arm, [q], out, labels=["--q-deg"], within_limits=[inside])
+        if not inside:
+            print("  --q-deg is outside the joint limits (drawn in red)")
         print(f"wrote {out}")
         return EXIT_OK
     x, y, z, roll, pitch, yaw = _floats(args.ik_pose, n=6, what="--ik-pose")
