@@ -206,9 +206,9 @@ def cmd_draw(args: argparse.Namespace) -> int:
         if args.q_deg is None:
             raise InputError("robot draw: give --q-deg (degrees) or --ik-pose")
         q = _q(arm, args.q_deg, "--q-deg", limits=False)  # drawn in red when outside
-        inside = arm.within_limits(q)
-        arm_figure(arm, [q], out, labels=["--q-deg"], within_limits=[inside])
-        if not inside:
+        q_ok = arm.within_limits(q)
+        arm_figure(arm, [q], out, labels=["--q-deg"], within_limits=[q_ok])
+        if not q_ok:
             print("  --q-deg is outside the joint limits (drawn in red)")
         print(f"wrote {out}")
         return EXIT_OK
