@@ -265,7 +265,13 @@ def _annotate(image: np.ndarray, detections: Any) -> np.ndarray:
             1,
         )
         label = f"{c.color} ({c.centre_px[0]:.2f}, {c.centre_px[1]:.2f})"
-        org = (int(c.centre_px[0] + c.axes_px[0] + 4), int(c.centre_px[1]))
+        (tw, _), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+        u_right = int(c.centre_px[0] + c.axes_px[0] + 4)
+        u_left = int(c.centre_px[0] - c.axes_px[0] - 4 - tw)
+        org = (
+            u_right if u_right + tw < out.shape[1] or u_left < 0 else u_left,
+            int(c.centre_px[1]),
+        )
         cv2.putText(
             out,
             label,
@@ -411,11 +417,12 @@ def _plot_calibration(res: Any, out_dir: str) -> list[str]:
     ax.set_ylabel("v (px)")
     k = cam.distortion
     ax.set_title(
-        f"lens distortion (vectors true scale): k1={k[0]:.3g} k2={k[1]:.3g} p1={k[2]:.2g} "
-        f"p2={k[3]:.2g} k3={k[4]:.3g}",
+        "lens distortion: ideal pixel to distorted pixel (vectors true scale)\n"
+        f"k1={k[0]:.3g}  k2={k[1]:.3g}  p1={k[2]:.2g}  p2={k[3]:.2g}  k3={k[4]:.3g}",
         fontsize=9,
     )
     ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
     p1 = d / "distortion.png"
     fig.savefig(p1, dpi=110)
     fig2 = Figure(figsize=(7.5, 3.6))
