@@ -386,3 +386,53 @@ def test_docstring_examples_run(module):
     result = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0
     assert result.failed == 0
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    a2=st.floats(0.1, 0.4),
+    a3=st.floats(0.05, 0.3),
+    d5=st.floats(0.0, 0.15),
+    q2=st.tuples(st.floats(-90.0, 60.0), st.floats(10.0, 120.0)),
+    q3_min=st.floats(-150.0, -20.0),
+)
+def test_reach_of_random_rvm1_like_arms_is_attained_and_bounds_samples(a2, a3, d5, q2, q3_min):
+    lo, hi = min(q2), max(q2)
+    assume(hi - lo > 5.0)
+    base = load_robot("rv-m1")
+    assert isinstance(base, SerialArm)
+    dh = base.dh.copy()
+    dh[1, 0], dh[2, 0], dh[4, 2] = a2, a3, d5
+    q_min, q_max = base.q_min.copy(), base.q_max.copy()
+    q_min[1], q_max[1], q_min[2] = math.radians(lo), math.radians(hi), math.radians(q3_min)
+    arm = SerialArm(
+        name="random",
+        dh=dh,
+        q_min=q_min,
+        q_max=q_max,
+        qd_max=base.qd_max,
+        qdd_max=base.qdd_max,
+        ik_solver="rvm1",
+    )
+    ws = compute_workspace(arm, samples_per_joint=11)
+    r = ws.flange
+    # Never more than the stretched links; attained by a joint vector inside the limits.
+    assert r.radius_max_m <= a2 + a3 + d5 + 1e-9
+    for q, value, what in (
+        (r.q_radius_max, r.radius_max_m, "r"),
+        (r.q_z_max, r.z_max_m, "z"),
+        (r.q_z_min, r.z_min_m, "z"),
+    ):
+        assert arm.within_limits(q)
+        p = arm.fk(q)[:3, 3]
+        got = math.hypot(p[0], p[1]) if what == "r" else p[2]
+        assert got == pytest.approx(value, abs=1e-9)
+    # Full stretch is reached exactly when the shoulder range holds 0 deg.
+    if lo <= 0.0 <= hi:
+        assert r.radius_max_m == pytest.approx(a2 + a3 + d5, abs=1e-9)
+    # Random configurations (an independent sample) stay inside the reach.
+    rng = np.random.default_rng(7)
+    Q = rng.uniform(arm.q_min, arm.q_max, size=(500, arm.dof))
+    P = frame_origins(arm, Q)[:, -1]
+    assert np.hypot(P[:, 0], P[:, 1]).max() <= r.radius_max_m + 1e-9
+    assert P[:, 2].max() <= r.z_max_m + 1e-9 and P[:, 2].min() >= r.z_min_m - 1e-9

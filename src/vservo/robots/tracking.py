@@ -588,8 +588,7 @@ def _task_velocity(arm: SerialArm, T: Array, v: Array, w: Array) -> Array:
 
 
 def _dls(J: Array, eps: float, lam_max: float) -> tuple[Array, float]:
-    s = np.linalg.svd(J, compute_uv=False)
-    smin = float(s[-1]) if J.shape[0] <= J.shape[1] else float(s[min(J.shape) - 1])
+    smin = float(np.linalg.svd(J, compute_uv=False)[-1])
     lam2 = lam_max**2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
     m = J.shape[0]
     Jp = J.T @ np.linalg.inv(J @ J.T + lam2 * np.eye(m))
