@@ -311,7 +311,8 @@ def build_tracking_figures(arm: SerialArm, runs: Sequence[TrackResult]) -> dict[
             p = r.stop.p_base
             ax_xy.plot(p[0], p[1], "x", color="tab:red", markersize=10, mew=2)
             ax_yz.plot(p[1], p[2], "x", color="tab:red", markersize=10, mew=2)
-    ax_xy.plot([], [], "x", color="tab:red", mew=2, label="stop")
+    if any(r.stop is not None for r in runs):
+        ax_xy.plot([], [], "x", color="tab:red", mew=2, label="stop (desired point)")
     ax_xy.set_xlabel("x [m]")
     ax_xy.set_ylabel("y [m]")
     ax_xy.set_title("top view")
