@@ -10,7 +10,9 @@ Frames are rendered (``vservo.vision.render``) at seeded random views of the the
   Appendix E), its circles matched to the true centres by distance (< 10 px), no pose.
 
 Accuracy is the distance of each reported centre to the true one: the centre of the
-projected ellipse (``projected_ellipse_centres``). Times are medians over the frames.
+projected ellipse (``projected_ellipse_centres``). Times are medians over the frames of the
+best of REPEATS runs, as CPU time of this process (what one core spends, the figure the goal
+is about; a shared machine inflates wall time) and as wall time.
 Goal: at most 3 ms per frame (detection + pose) on one core, centre errors under 0.1 px
 noise-free and under 0.3 px with noise. Run with ``make bench``.
 """
@@ -31,7 +33,7 @@ from vservo.vision.pose import estimate_pose
 from vservo.vision.render import RenderOptions, projected_ellipse_centres, render_target
 
 FRAMES = 60
-REPEATS = 3
+REPEATS = 5
 GOAL_MS = 3.0
 GOAL_CLEAN_PX = 0.1
 GOAL_NOISY_PX = 0.3
@@ -61,19 +63,23 @@ def views(rng: np.random.Generator, camera: Camera, target, n: int) -> list[np.n
     return out
 
 
-def time_ms(fn, frames) -> tuple[float, list]:  # type: ignore[no-untyped-def]
-    """Median over frames of the best of REPEATS runs (ms), and the last outputs."""
-    per_frame, outputs = [], []
+def time_ms(fn, frames) -> tuple[float, float, list]:  # type: ignore[no-untyped-def]
+    """Median over frames of the best of REPEATS runs: CPU time of this process (ms, what one
+    core spends; insensitive to other processes on a shared machine) and wall time (ms); and
+    the last outputs."""
+    cpu, wall, outputs = [], [], []
     for img in frames:
-        best = math.inf
+        best_cpu = best_wall = math.inf
         out = None
         for _ in range(REPEATS):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             out = fn(img)
-            best = min(best, time.perf_counter() - t0)
-        per_frame.append(best)
+            best_wall = min(best_wall, time.perf_counter() - t0)
+            best_cpu = min(best_cpu, time.process_time() - c0)
+        cpu.append(best_cpu)
+        wall.append(best_wall)
         outputs.append(out)
-    return 1e3 * float(np.median(per_frame)), outputs
+    return 1e3 * float(np.median(cpu)), 1e3 * float(np.median(wall)), outputs
 
 
 def ours(camera: Camera, target, method: str):  # type: ignore[no-untyped-def]
@@ -139,7 +145,7 @@ def main() -> None:
     }
     print(f"{FRAMES} frames 640x480 per setting, OpenCV {cv2.__version__}, 1 thread")
     print(
-        f"{'setting':11s} {'method':22s} {'ms/frame':>9s} {'found':>6s} {'median px':>10s} "
+        f"{'setting':11s} {'method':22s} {'cpu ms':>7s} {'wall ms':>8s} {'found':>6s} {'median px':>10s} "
         f"{'p95 px':>8s} {'max px':>8s}"
     )
     summary = {}
@@ -151,14 +157,15 @@ def main() -> None:
             ("vservo hough + pose", ours(camera, target, "hough"), False),
             ("cv2.HoughCircles grey", peer, True),
         ):
-            ms, outs = time_ms(fn, frames)
+            ms, wall_ms, outs = time_ms(fn, frames)
             e, found = errors(outs, truth, matched=matched)
             med = float(np.median(e)) if e.size else math.nan
             p95 = float(np.percentile(e, 95)) if e.size else math.nan
             mx = float(e.max()) if e.size else math.nan
             rows[name] = (ms, found, med, p95, mx)
             print(
-                f"{label:11s} {name:22s} {ms:9.2f} {100 * found:5.0f}% {med:10.3f} {p95:8.3f} {mx:8.3f}"
+                f"{label:11s} {name:22s} {ms:7.2f} {wall_ms:8.2f} {100 * found:5.0f}% {med:10.3f} "
+                f"{p95:8.3f} {mx:8.3f}"
             )
         summary[label] = rows
         o, p = rows["vservo blobs + pose"], rows["cv2.HoughCircles grey"]
@@ -170,7 +177,8 @@ def main() -> None:
     noisy = summary["noisy"]["vservo blobs + pose"]
     worst_ms = max(clean[0], noisy[0])
     print(
-        f"goal: <= {GOAL_MS} ms/frame: {worst_ms:.2f} ms {'PASS' if worst_ms <= GOAL_MS else 'MISS'}; "
+        f"goal: <= {GOAL_MS} ms/frame (CPU): {worst_ms:.2f} ms "
+        f"{'PASS' if worst_ms <= GOAL_MS else 'MISS'}; "
         f"max error noise-free {clean[4]:.3f} px (< {GOAL_CLEAN_PX}) "
         f"{'PASS' if clean[4] < GOAL_CLEAN_PX and clean[1] == 1.0 else 'MISS'}; "
         f"max error noisy {noisy[4]:.3f} px (< {GOAL_NOISY_PX}) "

@@ -6,7 +6,7 @@ here it runs on the *chroma* image ``C = max(B, G, R) - min(B, G, R)`` (HSV satu
 value), in which every coloured circle stands out from the achromatic plate and background:
 
 1. **candidates** (on the image downsampled by :attr:`DetectOptions.downsample` with area
-   averaging, which also averages noise away): connected components of the thresholded
+   averaging, which also averages noise away): the blobs (outer contours) of the thresholded
    chroma (``method="blobs"``, the default: about twice as fast and it also finds strongly
    tilted ellipses), or ``cv2.HoughCircles`` with ``cv2.HOUGH_GRADIENT_ALT`` on the chroma
    image (``method="hough"``, the thesis's circular Hough transform, Appendix E); either way
@@ -72,7 +72,7 @@ class DetectOptions:
     ----------
     method:
         ``"hough"`` (circular Hough transform on the chroma image, thesis Appendix E) or
-        ``"blobs"`` (connected components of the thresholded chroma image) for the candidates.
+        ``"blobs"`` (outer contours of the thresholded chroma image) for the candidates.
     hues_deg:
         Hue (deg) of each colour name; defaults to :data:`HUE_DEG`.
     hue_tolerance_deg:
@@ -195,6 +195,12 @@ def _chroma_hue(bgr: Any) -> tuple[Any, Any]:
     return chroma, h
 
 
+def _median(values: NDArray[np.float32]) -> float:
+    """Median of a 1-D array (lower middle for even sizes), by one partial sort."""
+    k = (values.size - 1) // 2
+    return float(np.partition(values, k)[k])
+
+
 def _hue_to_color(hue_deg: float, opts: DetectOptions) -> str | None:
     best, best_d = None, math.inf
     for name, h in opts.hues_deg.items():
@@ -245,18 +251,24 @@ def _hue_mask(hue_cv: NDArray[np.uint8], hue_deg: float, tolerance_deg: float) -
 
 # --------------------------------------------------------------------------- candidates
 def _candidates_blobs(small: Any, chroma: Any, opts: DetectOptions) -> list[_Candidate]:
+    """Outer contours of the thresholded chroma image (each blob once, holes ignored)."""
     k = opts.downsample
     mask = (chroma > opts.chroma_threshold).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     out = []
     min_area_small = opts.min_area_px / (k * k)
-    for i in range(1, n):
-        x, y, w, h, area = (int(a) for a in stats[i])
+    for cnt in contours:
+        x, y, w, h = cv2.boundingRect(cnt)
+        if w * h < min_area_small:
+            continue
+        win = np.zeros((h, w), np.uint8)
+        cv2.drawContours(win, [cnt], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
+        sel = (win > 0) & (mask[y : y + h, x : x + w] > 0)
+        area = int(np.count_nonzero(sel))
         if area < min_area_small:
             continue
-        win = labels[y : y + h, x : x + w] == i
         # Hue of the mean colour: mixing with the achromatic plate does not change it.
-        hue_deg = _hue_of_bgr(small[y : y + h, x : x + w][win].mean(axis=0))
+        hue_deg = _hue_of_bgr(small[y : y + h, x : x + w][sel].mean(axis=0))
         color = _hue_to_color(hue_deg, opts)
         if color is None:
             continue
@@ -357,8 +369,8 @@ def _refine(img: NDArray[np.uint8], cand: _Candidate, opts: DetectOptions) -> Ci
     # Plate level: the median chroma of the window's border; circle level: the median of the
     # coloured pixels of this hue.
     border = np.concatenate([chroma[0], chroma[-1], chroma[1:-1, 0], chroma[1:-1, -1]])
-    c_lo = float(np.median(border))
-    c_hi = float(np.median(chroma[inside]))
+    c_lo = _median(border)
+    c_hi = _median(chroma[inside])
     if c_hi - c_lo < 1.0:
         raise DetectionError(f"{cand.color} circle: no contrast with the plate")
     d = opts.dead_zone
@@ -394,19 +406,20 @@ def _refine(img: NDArray[np.uint8], cand: _Candidate, opts: DetectOptions) -> Ci
     suu = float(col @ (du * du)) / total
     svv = float(row @ (dv * dv)) / total
     suv = float(dv @ (w @ du.astype(np.float32)).astype(np.float64)) / total
-    cov = np.array([[suu, suv], [suv, svv]])
-    evals, evecs = np.linalg.eigh(cov)
-    evals = np.maximum(evals, 1e-12)
-    b_ax, a_ax = 2.0 * np.sqrt(evals)  # filled ellipse: variance = semi-axis^2 / 4
-    angle = math.atan2(evecs[1, 1], evecs[0, 1])
+    # Moment ellipse (closed-form 2 x 2 eigen-decomposition of the covariance).
+    half_tr = 0.5 * (suu + svv)
+    disc = math.sqrt(max(0.0, 0.25 * (suu - svv) ** 2 + suv * suv))
+    lam_max, lam_min = half_tr + disc, max(half_tr - disc, 1e-12)
+    a_ax, b_ax = 2.0 * math.sqrt(lam_max), 2.0 * math.sqrt(lam_min)  # variance = axis^2 / 4
+    angle = 0.5 * math.atan2(2.0 * suv, suu - svv)
+    det = max(suu * svv - suv * suv, 1e-24)
     # Shape check on every other pixel: overlap of the blob with its moment ellipse.
-    inv = np.linalg.inv(cov)
     du2 = du[::2].astype(np.float32)[None, :]
     dv2 = dv[::2].astype(np.float32)[:, None]
     md2 = (
-        np.float32(inv[0, 0]) * du2 * du2
-        + np.float32(2.0 * inv[0, 1]) * du2 * dv2
-        + np.float32(inv[1, 1]) * dv2 * dv2
+        np.float32(svv / det) * du2 * du2
+        - np.float32(2.0 * suv / det) * du2 * dv2
+        + np.float32(suu / det) * dv2 * dv2
     )
     ell = md2 <= 4.0
     hard = w[::2, ::2] > 0.5
