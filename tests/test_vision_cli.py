@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -198,3 +199,16 @@ def test_every_numeric_option_states_its_unit() -> None:
         assert unit in (action.help or ""), f"{cmd} {opt}: {action.help!r}"
     handeye = cal.choices["handeye"].format_help()
     assert "(deg, mm)" in handeye
+
+
+def test_simulate_with_rendered_vision(capsys) -> None:
+    """--vision rendered swaps the measurement: NMT's final error is no longer exactly 0."""
+    code, out, err = _run(
+        capsys, "simulate", "thesis-pose1", "--controller", "nmt", "--vision", "rendered"
+    )
+    assert code == 0, err
+    m = re.search(r"final pixel error ([0-9.]+) px", out)
+    assert m is not None and 0.0 < float(m.group(1)) < 1.0
+    code, out, _ = _run(capsys, "simulate", "thesis-pose1", "--controller", "nmt")
+    m = re.search(r"final pixel error ([0-9.]+) px", out)
+    assert code == 0 and m is not None and float(m.group(1)) < 1e-3
