@@ -19,6 +19,7 @@ distortion figure (the CLI draws it).
 
 from __future__ import annotations
 
+import logging
 import math
 import tomllib
 from collections.abc import Sequence
@@ -35,6 +36,8 @@ from vservo.errors import CalibrationError, InputError
 from vservo.vision.render import checkerboard_points
 
 Array = NDArray[np.float64]
+
+log = logging.getLogger(__name__)
 
 #: Fewest views with a board found that calibration accepts.
 MIN_VIEWS = 4
@@ -202,6 +205,13 @@ def calibrate_camera(
     """
     if square_m <= 0 or not math.isfinite(square_m):
         raise InputError(f"calibration: square size must be > 0 m, got {square_m}")
+    if (pattern[0] + pattern[1]) % 2 == 0:
+        log.warning(
+            "board %dx%d: cols + rows is even, so its orientation is ambiguous (180 deg); the "
+            "intrinsics are fine, but board poses may flip between views (use e.g. 9x6)",
+            pattern[0],
+            pattern[1],
+        )
     named = (
         dict(images)
         if isinstance(images, dict)
