@@ -15,8 +15,12 @@ The coverage is the exact box-filter coverage of a straight edge parallel to a p
 an odd function of ``d_px`` about one half for every edge direction, so a blob's intensity
 centroid has no first-order bias: the centre of a rendered circle is the centre of its
 projected region to a few thousandths of a pixel, with or without lens distortion (tests in
-``tests/test_vision_render.py``). Colours, background, noise, blur and brightness are set by
-:class:`RenderOptions`; randomness comes from the ``rng`` argument only.
+``tests/test_vision_detect.py``). The plate itself is drawn faster, as its densely sampled
+and distorted outline filled by ``cv2.fillPoly`` with anti-aliased edges, whenever that is
+safe (:func:`_plate_polygon`); its edge never touches a circle. Colours, background, noise,
+blur and brightness are set by :class:`RenderOptions`; randomness comes from the ``rng``
+argument only (the sensor noise is drawn by OpenCV's generator seeded from ``rng``, which is
+about five times faster than numpy's on a full frame).
 
 Images are BGR ``uint8`` arrays of shape ``(height_px, width_px, 3)``, as OpenCV uses them.
 """
