@@ -241,6 +241,9 @@ def cmd_draw(args: argparse.Namespace) -> int:
         mark = "" if ok else "  (outside the joint limits)"
         q_txt = ", ".join(f"{math.degrees(v):.2f}" for v in s.q)
         print(f"  {s.label:<22} q = ({q_txt}) deg{mark}")
+    print(
+        f"  rotation given up (5-DOF projection): {math.degrees(res.dropped_rotation_rad):.3f} deg"
+    )
     print(f"wrote {out}")
     return EXIT_OK
 
