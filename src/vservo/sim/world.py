@@ -38,7 +38,7 @@ from vservo.control.base import Goal
 from vservo.errors import VisionError
 from vservo.geometry import invert, se3_exp
 from vservo.robots import FreeCamera, Robot, SerialArm
-from vservo.scenario import Scenario
+from vservo.scenario import Scenario, Target
 
 Array = NDArray[np.float64]
 
@@ -94,7 +94,9 @@ class World:
     T_base_object:
         (4, 4) true object pose in the base (world) frame.
     points_obj_m:
-        (N, 3) target points, object frame (m).
+        (N, 3) target points, object frame (m) (the same array as ``target.points_m``).
+    target:
+        The target's look (colours, circle radius, plate size), for rendered vision.
     belief:
         What controllers are told.
     goal:
@@ -117,6 +119,7 @@ class World:
     T_flange_cam: Array
     T_base_object: Array
     points_obj_m: Array
+    target: Target
     belief: Belief
     goal: Goal
     goal_uv_px: Array
@@ -289,6 +292,7 @@ def build_world(scenario: Scenario) -> World:
         T_flange_cam=T_fc_true,
         T_base_object=scenario.T_base_object,
         points_obj_m=scenario.target.points_m,
+        target=scenario.target,
         belief=belief,
         goal=goal,
         goal_uv_px=uv_goal,

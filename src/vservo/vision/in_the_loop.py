@@ -25,7 +25,6 @@ from numpy.typing import NDArray
 
 from vservo.camera import project_points
 from vservo.geometry import invert
-from vservo.scenario import Target
 from vservo.sim.measure import Measurement, register_measure
 from vservo.vision.detect import DetectOptions, detect_circles
 from vservo.vision.render import RenderOptions, render_target
@@ -34,14 +33,6 @@ Array = NDArray[np.float64]
 
 #: Standard deviation of the sensor noise of the rendered images (grey levels, 0-255).
 SENSOR_NOISE_GREY = 2.0
-
-
-def _target(world: Any) -> Target:
-    """The world's target; worlds that carry only points get the default circles and plate."""
-    target = getattr(world, "target", None)
-    if isinstance(target, Target):
-        return target
-    return Target(points_m=world.points_obj_m, colors=tuple(world.belief.colors))
 
 
 def make_measure_rendered(
@@ -66,7 +57,7 @@ def make_measure_rendered(
     dopts = detect_options if detect_options is not None else DetectOptions()
 
     def measure(world: Any, T_base_cam: Array, rng: np.random.Generator) -> Measurement:
-        target = _target(world)
+        target = world.target
         T_cam_obj = invert(T_base_cam) @ world.T_base_object
         uv_true, _, Z_true = project_points(world.camera, T_cam_obj, target.points_m)
         image = render_target(world.camera, T_cam_obj, target, options=ropts, rng=rng)
