@@ -4,11 +4,11 @@ time; on the free camera, within 10 % of the kinematic lower bound of the classi
 from __future__ import annotations
 
 import math
-from importlib import resources
 
 import numpy as np
 import pytest
 
+from scenes import classic_toml, with_errors
 from vservo.camera import project_points
 from vservo.control.fast import FastArmLaw, FastController, FastFreeCameraLaw
 from vservo.errors import InputError
@@ -25,45 +25,9 @@ FREE_CAMERA_BOUND_S = 5.0
 #: The classic literature scene (Corke's IBVS example; ViSP's servoSimuFourPoints): four
 #: points on a 0.5 m square 3 m ahead, start Trans(1, 1, -3) Rz(0.6), goal 1 m in front of
 #: the target, 1000x1000 camera with f = 800 px; per-axis limits 1 m/s and 90 deg/s.
-CLASSIC_TOML = f"""
-name = "classic-free-camera"
-[robot]
-model = "free-camera"
-camera_start = {{ xyz_m = [1.0, 1.0, -3.0], rpy_deg = [0.0, 0.0, {math.degrees(0.6)!r}] }}
-camera_goal = {{ xyz_m = [0.0, 0.0, 2.0], rpy_deg = [0.0, 0.0, 0.0] }}
-v_max_m_s = 1.0
-w_max_rad_s = {math.radians(90.0)!r}
-[camera]
-width_px = 1000
-height_px = 1000
-fx_px = 800.0
-fy_px = 800.0
-cx_px = 500.0
-cy_px = 500.0
-[target]
-base_to_object = {{ xyz_m = [0.0, 0.0, 3.0], rpy_deg = [0.0, 0.0, 0.0] }}
-points_m = [[-0.25, -0.25, 0.0], [0.25, -0.25, 0.0], [0.25, 0.25, 0.0], [-0.25, 0.25, 0.0]]
-[sim]
-dt_s = 0.04
-max_time_s = 20.0
-tolerance_px = 1.0
-"""
-
-
-#: The model errors of the goals: 3 % focal length, 5 mm and 2 deg hand-eye, 0.5 px noise
-#: (the same as in test_nmt.py).
-ERRORS_TOML = """
-[errors]
-intrinsics_scale = 1.03
-flange_to_camera_error = {{ xyz_m = [0.003, 0.004, 0.0], rpy_deg = [2.0, 0.0, 0.0] }}
-pixel_noise_px = 0.5
-seed = {seed}
-"""
-
-
-def with_errors(name: str, seed: int) -> Scenario:
-    text = resources.files("vservo.scenarios").joinpath(f"{name}.toml").read_text()
-    return parse_scenario(text + ERRORS_TOML.format(seed=seed), source=f"{name}+errors")
+CLASSIC_TOML = classic_toml(
+    dt_s=0.04, max_time_s=20.0, tolerance_px=1.0, v_max_m_s=1.0, w_max_rad_s=math.radians(90.0)
+)
 
 
 #: A fixed vision latency (s, one frame) for both schemes, so the times do not depend on how

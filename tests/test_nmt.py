@@ -4,18 +4,18 @@ simulated runs on the thesis scenarios, with and without model errors."""
 from __future__ import annotations
 
 import math
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from scenes import with_errors
 from vservo.camera import project_points
 from vservo.control.nmt import NMTController, plan_look_then_move, plan_screw
 from vservo.errors import InputError
 from vservo.geometry import invert, pose_from_xyz_rpy, se3_exp
 from vservo.robots import FreeCamera
-from vservo.scenario import Scenario, load_scenario, parse_scenario
+from vservo.scenario import Scenario, load_scenario
 from vservo.sim import simulate_scenario
 from vservo.trajectory import JointLimits, limit_usage, minimum_time
 
@@ -23,21 +23,6 @@ from vservo.trajectory import JointLimits, limit_usage, minimum_time
 DURATION_REL_TOL = 0.01  # trajectory duration vs the analytic minimum time
 Q_TOL_RAD = 1e-6  # planned goal vs the scenario's goal with a perfect model
 LIMIT_SLACK = 1e-6  # relative slack on sampled velocity / acceleration
-
-#: The model errors of the goals: 3 % focal length, 5 mm and 2 deg hand-eye, 0.5 px noise.
-ERRORS_TOML = """
-[errors]
-intrinsics_scale = 1.03
-flange_to_camera_error = {{ xyz_m = [0.003, 0.004, 0.0], rpy_deg = [2.0, 0.0, 0.0] }}
-pixel_noise_px = 0.5
-seed = {seed}
-"""
-
-
-def with_errors(name: str, seed: int) -> Scenario:
-    """A built-in scenario with the [errors] table of the goals appended."""
-    text = resources.files("vservo.scenarios").joinpath(f"{name}.toml").read_text()
-    return parse_scenario(text + ERRORS_TOML.format(seed=seed), source=f"{name}+errors")
 
 
 def _features(sc: Scenario, q: np.ndarray) -> tuple[np.ndarray, bool]:

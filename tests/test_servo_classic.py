@@ -14,40 +14,17 @@ reported for the same scene with ViSP).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
+from scenes import classic_toml
 from vservo.camera import interaction_matrix_px
 from vservo.control import ServoOptions, make_controller
 from vservo.geometry import make_transform, rotz, se3_exp
 from vservo.scenario import Scenario, parse_scenario
 from vservo.sim import RunSettings, build_world, simulate, simulate_scenario
 
-CLASSIC = f"""
-name = "classic"
-[robot]
-model = "free-camera"
-camera_start = {{ xyz_m = [1.0, 1.0, -3.0], rpy_deg = [0.0, 0.0, {math.degrees(0.6)!r}] }}
-camera_goal = {{ xyz_m = [0.0, 0.0, 2.0], rpy_deg = [0.0, 0.0, 0.0] }}
-[camera]
-width_px = 1000
-height_px = 1000
-fx_px = 800.0
-fy_px = 800.0
-cx_px = 500.0
-cy_px = 500.0
-[target]
-base_to_object = {{ xyz_m = [0.0, 0.0, 3.0], rpy_deg = [0.0, 0.0, 0.0] }}
-points_m = [[-0.25, -0.25, 0.0], [-0.25, 0.25, 0.0], [0.25, 0.25, 0.0], [0.25, -0.25, 0.0]]
-[sim]
-dt_s = 1.0
-max_time_s = 1000.0
-tolerance_px = 0.5
-[controller]
-gain = 0.08
-"""
+CLASSIC = classic_toml(dt_s=1.0, max_time_s=1000.0, tolerance_px=0.5, gain=0.08)
 
 #: Corke's desired image (px), columns as in the toolbox: p* = 200 [...] + pp.
 P_STAR_CORKE = 200.0 * np.array([[-1, -1, 1, 1], [-1, 1, 1, -1]]).T + 500.0
