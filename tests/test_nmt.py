@@ -175,6 +175,13 @@ def test_nmt_with_model_errors_ends_several_pixels_off(name: str) -> None:
     r = simulate_scenario(sc, "nmt")
     assert not r.converged
     assert r.final_pixel_error_px > 3.0 * sc.sim.tolerance_px
+    # Open loop: the run ends when the move does, not at max_time_s.
+    from vservo.sim.result import Status
+
+    assert r.status is Status.STOPPED
+    assert "finished its open-loop motion" in r.message
+    end = r.extra["vision_latency_s"] + r.extra["trajectory_duration_s"]
+    assert r.t_s[-1] == pytest.approx(end, abs=sc.sim.dt_s + 1e-9)
     # It still took the time-optimal trajectory to where it believed the goal was.
     x = r.extra
     assert x["trajectory_duration_s"] == pytest.approx(

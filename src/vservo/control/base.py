@@ -380,6 +380,12 @@ class BaseController:
     def update(self, obs: Observation) -> Command | None:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    @property
+    def finished(self) -> bool:
+        """True when an open-loop controller has issued all it will: once the robot stands
+        still, the simulator ends the run (``stopped`` if above the tolerance)."""
+        return False
+
     def extra(self) -> Mapping[str, Any]:
         return {}
 

@@ -299,6 +299,7 @@ class NMTController(BaseController):
         self.planning_time_s = math.nan
         self.latency_s = math.nan
         self._t_move0 = 0.0
+        self._t_last_s = 0.0
 
     def reset(self, context: ControlContext) -> None:
         super().reset(context)
@@ -306,6 +307,7 @@ class NMTController(BaseController):
         self.screw = None
         self.planning_time_s = math.nan
         self.latency_s = math.nan
+        self._t_last_s = 0.0
 
     def update(self, obs: Observation) -> Command | None:
         ctx = self.context
@@ -343,7 +345,17 @@ class NMTController(BaseController):
                     se3_log(self.screw.T_cam_camd) / ctx.dt_s, delay_s=self.latency_s
                 )
             return TwistCommand(self._twist_for(self._t_move0), delay_s=self.latency_s)
+        self._t_last_s = obs.t_s
         return TwistCommand(self._twist_for(obs.t_s))
+
+    @property
+    def finished(self) -> bool:
+        """Open loop: done once the plan is issued (arm) or the screw is over (free camera)."""
+        if self.plan is not None:
+            return True
+        if self.screw is None:
+            return False
+        return self._t_last_s >= self._t_move0 + self.screw.duration_s - 1e-9
 
     def _twist_for(self, t_s: float) -> Array:
         assert self.screw is not None

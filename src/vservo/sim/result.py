@@ -24,6 +24,7 @@ class Status(enum.Enum):
     SINGULAR = "singular"  #: the task Jacobian lost rank (and no damping was set)
     DIVERGED = "diverged"  #: the error grew without bound, or a non-finite command
     UNREACHABLE = "unreachable"  #: the controller planned a pose the arm cannot reach
+    STOPPED = "stopped"  #: an open-loop controller finished its motion above the tolerance
 
 
 @dataclass(frozen=True)

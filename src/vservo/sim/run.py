@@ -390,6 +390,18 @@ def simulate(
                     f"pixel error {err:.1f} px grew above {settings.diverge_factor:g} times "
                     f"the initial {e0:.1f} px at t = {t:.3f} s",
                 )
+            if (
+                err >= tol
+                and traj is None
+                and pending is None
+                and getattr(controller, "finished", False)
+            ):
+                raise _Stop(
+                    Status.STOPPED,
+                    f"{getattr(controller, 'name', 'the controller')} finished its open-loop "
+                    f"motion; at t = {t:.3f} s the pixel error is {err:.2f} px "
+                    f"(tolerance {tol:g} px)",
+                )
             if t >= t_end:
                 if first_below is not None:
                     raise _Stop(Status.CONVERGED, "")
