@@ -38,15 +38,14 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from vservo.camera import Camera
 from vservo.errors import InputError
-
-if TYPE_CHECKING:
-    from vservo.sim.world import Belief
+from vservo.robots import Robot, SerialArm
 
 Array = NDArray[np.float64]
 
@@ -177,6 +176,40 @@ def gain_for(options: ServoOptions, e: Array) -> float:
 
 # --------------------------------------------------------------------------- observations
 @dataclass(frozen=True)
+class Belief:
+    """The model controllers use. Immutable.
+
+    Attributes
+    ----------
+    robot:
+        The arm (or free camera) model.
+    camera:
+        Believed intrinsics and distortion.
+    T_flange_cam:
+        (4, 4) believed hand-eye transform (identity for the free camera).
+    points_obj_m:
+        (N, 3) the target's points in the object frame (m).
+    colors:
+        N colour names of the points (for messages).
+    """
+
+    robot: Robot
+    camera: Camera
+    T_flange_cam: Array
+    points_obj_m: Array
+    colors: tuple[str, ...]
+
+    @property
+    def is_arm(self) -> bool:
+        return isinstance(self.robot, SerialArm)
+
+    def T_base_cam(self, q: Array) -> Array:
+        """Believed camera pose (4, 4) at joint angles ``q`` (rad): ``fk(q) @ T_flange_cam``."""
+        assert isinstance(self.robot, SerialArm)
+        return self.robot.fk(q) @ self.T_flange_cam
+
+
+@dataclass(frozen=True)
 class Goal:
     """What a controller knows of the goal, all from the desired image and the belief.
 
@@ -207,7 +240,7 @@ class ControlContext:
     Attributes
     ----------
     belief:
-        The believed model (:class:`vservo.sim.world.Belief`): robot, camera, hand-eye,
+        The believed model (:class:`Belief`): robot, camera, hand-eye,
         target points; controllers never see the true world.
     goal:
         The desired features and pose.

@@ -42,9 +42,8 @@ from vservo.control.base import (
 )
 from vservo.errors import InputError
 from vservo.geometry import check_transform, invert, se3_log
-from vservo.robots.dh import SerialArm
+from vservo.robots.dh import IKResult, SerialArm
 from vservo.robots.free_camera import FreeCamera
-from vservo.robots.rvm1 import IKResult
 from vservo.trajectory import (
     JointLimits,
     JointTrajectory,

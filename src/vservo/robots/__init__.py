@@ -32,11 +32,9 @@ from typing import Any
 import numpy as np
 
 from vservo.errors import RobotFileError
-from vservo.robots.dh import SerialArm
+from vservo.robots.dh import IKResult, IKSolution, SerialArm
 from vservo.robots.free_camera import FreeCamera
 from vservo.robots.rvm1 import (
-    IKResult,
-    IKSolution,
     Singularity,
     SingularityReport,
     check_structure,

@@ -11,9 +11,9 @@ returns the flange origin's twist ``(v, omega)`` in the base or the flange frame
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,15 +21,49 @@ from numpy.typing import ArrayLike, NDArray
 from vservo.errors import InputError, JointLimitError, UnreachableError
 from vservo.geometry import R_to_thetau, check_transform, rotation_angle
 
-if TYPE_CHECKING:
-    from vservo.robots.rvm1 import IKResult
-
 Array = NDArray[np.float64]
 
 #: Default limits of the generic numerical IK (damped least squares).
 NUMERIC_IK_ITERATIONS = 200
 NUMERIC_IK_RESTARTS = 12
 NUMERIC_IK_TOL = 1e-10
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """One IK solution: joint vector (rad), a label, and whether it is inside the limits."""
+
+    q: Array
+    label: str
+    within_limits: bool
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """What inverse kinematics found for one requested flange pose.
+
+    Attributes
+    ----------
+    q:
+        (n,) chosen solution (rad): inside the limits, nearest ``q_near`` (Euclidean).
+    solutions:
+        Every solution found, inside the limits or not.
+    T_base_flange:
+        (4, 4) the pose actually reached (the request projected onto the reachable set).
+    dropped_rotation_rad:
+        Angle (rad) of the rotation given up by the projection; 0 for reachable poses.
+    """
+
+    q: Array
+    solutions: tuple[IKSolution, ...]
+    T_base_flange: Array
+    dropped_rotation_rad: float
+
+
+#: Closed-form IK solvers by the name a robot file gives in ``ik_solver``:
+#: ``solver(arm, T_base_flange, q_near=...) -> IKResult``. :mod:`vservo.robots.rvm1`
+#: registers ``"rvm1"``; ``"numeric"`` is :meth:`SerialArm._ik_numeric`.
+IK_SOLVERS: dict[str, Callable[..., IKResult]] = {}
 
 
 def dh_transform(theta: float, d: float, a: float, alpha: float) -> Array:
@@ -194,7 +228,7 @@ class SerialArm:
 
     # ------------------------------------------------------------------ inverse kinematics
     def ik(self, T_base_flange: ArrayLike, q_near: ArrayLike | None = None) -> IKResult:
-        """Inverse kinematics of a flange pose; see :class:`vservo.robots.rvm1.IKResult`.
+        """Inverse kinematics of a flange pose; see :class:`IKResult`.
 
         For ``ik_solver == "rvm1"`` every closed-form solution is returned and the requested
         orientation is projected onto what a 5-DOF arm can reach; otherwise a damped
@@ -203,15 +237,11 @@ class SerialArm:
         """
         T = check_transform(T_base_flange, "T_base_flange")
         qn = None if q_near is None else self.check_q(q_near, "q_near")
-        if self.ik_solver == "rvm1":
-            from vservo.robots.rvm1 import ik_rvm1
-
-            return ik_rvm1(self, T, q_near=qn)
-        return self._ik_numeric(T, qn)
+        if self.ik_solver == "numeric":
+            return self._ik_numeric(T, qn)
+        return IK_SOLVERS[self.ik_solver](self, T, q_near=qn)
 
     def _ik_numeric(self, T: Array, q_near: Array | None) -> IKResult:
-        from vservo.robots.rvm1 import IKResult, IKSolution
-
         rng = np.random.default_rng(0)
         starts = [q_near if q_near is not None else 0.5 * (self.q_min + self.q_max)]
         starts += [rng.uniform(self.q_min, self.q_max) for _ in range(NUMERIC_IK_RESTARTS)]

@@ -28,16 +28,13 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vservo.errors import InputError, UnreachableError
 from vservo.geometry import rotation_between
-
-if TYPE_CHECKING:
-    from vservo.robots.dh import SerialArm
+from vservo.robots.dh import IK_SOLVERS, IKResult, IKSolution, SerialArm
 
 Array = NDArray[np.float64]
 
@@ -45,37 +42,6 @@ Array = NDArray[np.float64]
 ELBOW_SIN_TOL = 0.05  # |sin(theta3)| below this: arm stretched or folded
 SHOULDER_RADIUS_TOL_M = 0.01  # wrist centre closer than this to the waist axis
 WRIST_SIN_TOL = 0.05  # roll axis within asin(0.05) ~ 2.9 deg of the waist axis
-
-
-@dataclass(frozen=True)
-class IKSolution:
-    """One IK solution: joint vector (rad), a label, and whether it is inside the limits."""
-
-    q: Array
-    label: str
-    within_limits: bool
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """What inverse kinematics found for one requested flange pose.
-
-    Attributes
-    ----------
-    q:
-        (n,) chosen solution (rad): inside the limits, nearest ``q_near`` (Euclidean).
-    solutions:
-        Every solution found, inside the limits or not.
-    T_base_flange:
-        (4, 4) the pose actually reached (the request projected onto the reachable set).
-    dropped_rotation_rad:
-        Angle (rad) of the rotation given up by the projection; 0 for reachable poses.
-    """
-
-    q: Array
-    solutions: tuple[IKSolution, ...]
-    T_base_flange: Array
-    dropped_rotation_rad: float
 
 
 def check_structure(arm: SerialArm) -> None:
@@ -235,6 +201,9 @@ def ik_rvm1(arm: SerialArm, T_base_flange: Array, *, q_near: Array | None = None
         T_base_flange=arm.fk(chosen.q),
         dropped_rotation_rad=dropped,
     )
+
+
+IK_SOLVERS["rvm1"] = ik_rvm1
 
 
 # --------------------------------------------------------------------------- singularities

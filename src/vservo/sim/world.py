@@ -34,47 +34,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vservo.camera import Camera, normalize_pixels, project_points
-from vservo.control.base import Goal
+from vservo.control.base import Belief, Goal
 from vservo.errors import VisionError
 from vservo.geometry import invert, se3_exp
 from vservo.robots import FreeCamera, Robot, SerialArm
 from vservo.scenario import Scenario, Target
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Belief:
-    """The model controllers use. Immutable.
-
-    Attributes
-    ----------
-    robot:
-        The arm (or free camera) model.
-    camera:
-        Believed intrinsics and distortion.
-    T_flange_cam:
-        (4, 4) believed hand-eye transform (identity for the free camera).
-    points_obj_m:
-        (N, 3) the target's points in the object frame (m).
-    colors:
-        N colour names of the points (for messages).
-    """
-
-    robot: Robot
-    camera: Camera
-    T_flange_cam: Array
-    points_obj_m: Array
-    colors: tuple[str, ...]
-
-    @property
-    def is_arm(self) -> bool:
-        return isinstance(self.robot, SerialArm)
-
-    def T_base_cam(self, q: Array) -> Array:
-        """Believed camera pose (4, 4) at joint angles ``q`` (rad): ``fk(q) @ T_flange_cam``."""
-        assert isinstance(self.robot, SerialArm)
-        return self.robot.fk(q) @ self.T_flange_cam
 
 
 @dataclass(frozen=True)
