@@ -184,8 +184,7 @@ def _dot_edges() -> set[tuple[str, str]]:
 
 
 def test_the_import_graph_figure_draws_the_imports_as_they_are():
-    # Imports for annotations count here: they are dependencies on the types (drawn dashed
-    # where they point upward).
+    # Imports for annotations count here: they are dependencies on the types.
     code: set[tuple[str, str]] = set()
     for path in SOURCES:
         src = _dot_node(_module_name(path))
