@@ -147,7 +147,6 @@ DOT_NODES = (
     ("__main__", "cli"),
     ("report.", "report"),
     ("hardware.experiment", "experiment"),
-    ("vision.in_the_loop", "sim"),
     ("sim.", "sim"),
     ("hardware.driver", "hw_io"),
     ("hardware.emulator", "hw_io"),

@@ -129,7 +129,7 @@ def get_measure(name: str) -> MeasureFn:
         try:  # the vision package registers its pipeline when imported
             import importlib
 
-            importlib.import_module("vservo.vision.in_the_loop")
+            importlib.import_module("vservo.sim.rendered")
         except ModuleNotFoundError:
             pass
     if name not in _MEASURES:

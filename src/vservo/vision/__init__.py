@@ -10,7 +10,6 @@ Modules, each imported on demand (importing this package loads neither OpenCV no
   Hough transform (thesis Appendix E), with sub-pixel centres;
 * :mod:`vservo.vision.calibrate`: camera calibration (Zhang's method) from checkerboard images;
 * :mod:`vservo.vision.handeye`: hand-eye calibration (Tsai-Lenz and the other classic methods);
-* :mod:`vservo.vision.in_the_loop`: the ``"rendered"`` measurement of the simulator.
 
 Pixels are (N, 2) rows (u, v) in distorted image coordinates, object points (N, 3) rows in
 metres; see ``docs/conventions.md`` and ``docs/vision.md``.

@@ -8,8 +8,8 @@ import pytest
 
 from vservo.scenario import load_scenario
 from vservo.sim import get_measure, simulate_scenario
+from vservo.sim.rendered import make_measure_rendered, measure_rendered
 from vservo.sim.result import Status
-from vservo.vision.in_the_loop import make_measure_rendered, measure_rendered
 from vservo.vision.render import RenderOptions
 
 #: The rendered run's final pixel error may exceed the ideal run's by this much (px). IBVS
