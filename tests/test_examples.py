@@ -28,3 +28,11 @@ def test_example_scenario_is_valid(path):
 
 def test_there_are_examples():
     assert list(EXAMPLES.glob("*.py")) and list(EXAMPLES.glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", sorted((EXAMPLES / "paths").glob("*")), ids=lambda p: p.name)
+def test_example_path_is_tracked(path, capsys):
+    from vservo.cli import main
+
+    assert main(["robot", "track", "rv-m1", "--path", str(path)]) == 0
+    assert "completed" in capsys.readouterr().out
