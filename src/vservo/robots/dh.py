@@ -25,7 +25,7 @@ Array = NDArray[np.float64]
 
 #: Default limits of the generic numerical IK (damped least squares).
 NUMERIC_IK_ITERATIONS = 200
-NUMERIC_IK_RESTARTS = 12
+NUMERIC_IK_RESTARTS = 48  # a tool-down Puma pose converges from ~1 random start in 10
 NUMERIC_IK_TOL = 1e-10
 
 
@@ -232,7 +232,10 @@ class SerialArm:
 
         For ``ik_solver == "rvm1"`` every closed-form solution is returned and the requested
         orientation is projected onto what a 5-DOF arm can reach; otherwise a damped
-        least-squares solve from several starts returns one solution.
+        least-squares solve on the full pose returns one solution: from ``q_near`` when it
+        converges from there (the solution continuous with it), else the one nearest
+        ``q_near`` among :data:`NUMERIC_IK_RESTARTS` seeded random starts (without
+        ``q_near``: the first that converges, from the middle of the ranges, then random).
         Raises :class:`UnreachableError` when no solution inside the joint limits exists.
         """
         T = check_transform(T_base_flange, "T_base_flange")
@@ -266,6 +269,8 @@ class SerialArm:
             score = err + (1e-3 * float(np.linalg.norm(q - q_near)) if q_near is not None else 0.0)
             if err < 1e-6 and (best is None or score < best[0]):
                 best = (score, q)
+                if q_near is None or q0 is starts[0]:
+                    break  # the warm start (continuous with q_near), or any start without one
         if best is None:
             raise UnreachableError(
                 f"{self.name}: no joint vector inside the limits reaches the pose "
