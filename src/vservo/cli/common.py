@@ -11,6 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from vservo.errors import InputError
+from vservo.robots import FreeCamera, SerialArm, load_robot
+
 
 def float_list(text: str, *, n: int | None = None, what: str = "value") -> list[float]:
     """Parse ``"a,b,c"`` into floats; ``argparse.ArgumentTypeError`` names the problem."""
@@ -26,6 +29,22 @@ def float_list(text: str, *, n: int | None = None, what: str = "value") -> list[
     if not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{what}: values must be finite, got {text!r}")
     return values
+
+
+def parse_floats(text: str, *, n: int | None = None, what: str = "value") -> list[float]:
+    """:func:`float_list` for handlers: the problem raises :class:`InputError` (exit code 2)."""
+    try:
+        return float_list(text, n=n, what=what)
+    except argparse.ArgumentTypeError as exc:
+        raise InputError(str(exc)) from None
+
+
+def load_arm(name: str, what: str) -> SerialArm:
+    """The arm ``name`` (built-in or file); :class:`InputError` for the free camera."""
+    robot = load_robot(name)
+    if isinstance(robot, FreeCamera):
+        raise InputError(f"{what}: the free camera has no joints")
+    return robot
 
 
 def csv_floats(text: str) -> list[float]:

@@ -12,10 +12,9 @@ from typing import Any
 import numpy as np
 
 from vservo.cli import robot_tools
-from vservo.cli.common import add_json_option, float_list, write_json
-from vservo.errors import InputError
+from vservo.cli.common import add_json_option, load_arm, parse_floats, write_json
 from vservo.geometry import pose_from_xyz_rpy, xyz_rpy_from_pose
-from vservo.robots import FreeCamera, Robot, SerialArm, load_robot
+from vservo.robots import FreeCamera, Robot, load_robot
 
 ROBOT_HELP = "built-in model (rv-m1, puma560, free-camera) or path to a robot TOML file"
 
@@ -53,12 +52,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_option(ik)
     ik.set_defaults(handler=cmd_ik)
     robot_tools.register(rsub)
-
-
-def _arm(robot: Robot, what: str) -> SerialArm:
-    if isinstance(robot, FreeCamera):
-        raise InputError(f"{what}: the free camera has no joints")
-    return robot
 
 
 def _deg(a: np.ndarray) -> list[float]:
@@ -130,13 +123,6 @@ def cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse(text: str, *, n: int | None, what: str) -> list[float]:
-    try:
-        return float_list(text, n=n, what=what)
-    except argparse.ArgumentTypeError as exc:
-        raise InputError(str(exc)) from None
-
-
 def _pose_text(T: np.ndarray) -> str:
     xyz, rpy = xyz_rpy_from_pose(T)
     r, p, y = np.degrees(rpy)
@@ -146,8 +132,8 @@ def _pose_text(T: np.ndarray) -> str:
 
 
 def cmd_fk(args: argparse.Namespace) -> int:
-    arm = _arm(load_robot(args.robot), "robot fk")
-    q = np.radians(_parse(args.q_deg, n=arm.dof, what="--q-deg"))
+    arm = load_arm(args.robot, "robot fk")
+    q = np.radians(parse_floats(args.q_deg, n=arm.dof, what="--q-deg"))
     arm.check_limits(q, "--q-deg")
     T = arm.fk(q)
     if args.json:
@@ -163,12 +149,12 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 
 def cmd_ik(args: argparse.Namespace) -> int:
-    arm = _arm(load_robot(args.robot), "robot ik")
-    x, y, z, roll, pitch, yaw = _parse(args.pose, n=6, what="--pose")
+    arm = load_arm(args.robot, "robot ik")
+    x, y, z, roll, pitch, yaw = parse_floats(args.pose, n=6, what="--pose")
     T = pose_from_xyz_rpy([x, y, z], np.radians([roll, pitch, yaw]))
     q_near = None
     if args.q_near_deg:
-        q_near = np.radians(_parse(args.q_near_deg, n=arm.dof, what="--q-near-deg"))
+        q_near = np.radians(parse_floats(args.q_near_deg, n=arm.dof, what="--q-near-deg"))
     res = arm.ik(T, q_near=q_near)
     if args.json:
         write_json(

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from vservo.cli.common import add_json_option, float_list, write_json
+from vservo.cli.common import add_json_option, load_arm, parse_floats, write_json
 from vservo.errors import EXIT_OK, EXIT_TASK_FAILED, InputError
 from vservo.geometry import pose_from_xyz_rpy
-from vservo.robots import FreeCamera, SerialArm, load_robot
+from vservo.robots import SerialArm
 
 ROBOT_HELP = "built-in model (rv-m1, puma560) or path to a robot TOML file"
 
@@ -132,24 +132,10 @@ def register(rsub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------- helpers
-def _arm(name: str, what: str) -> SerialArm:
-    robot = load_robot(name)
-    if isinstance(robot, FreeCamera):
-        raise InputError(f"{what}: the free camera has no joints")
-    return robot
-
-
-def _floats(text: str, *, n: int | None, what: str) -> list[float]:
-    try:
-        return float_list(text, n=n, what=what)
-    except argparse.ArgumentTypeError as exc:
-        raise InputError(str(exc)) from None
-
-
 def _q(arm: SerialArm, text: str | None, what: str, *, limits: bool = True) -> np.ndarray:
     if text is None:
         return np.zeros(arm.dof)
-    q = np.radians(_floats(text, n=arm.dof, what=what))
+    q = np.radians(parse_floats(text, n=arm.dof, what=what))
     return arm.check_limits(q, what) if limits else arm.check_q(q, what)
 
 
@@ -166,7 +152,7 @@ def _say(args: argparse.Namespace, text: str) -> None:
 def cmd_workspace(args: argparse.Namespace) -> int:
     from vservo.robots.workspace import compute_workspace, reach_summary
 
-    arm = _arm(args.robot, "robot workspace")
+    arm = load_arm(args.robot, "robot workspace")
     if args.samples < 2:
         raise InputError(f"--samples must be >= 2, got {args.samples}")
     q = _q(arm, args.q_deg, "--q-deg")
@@ -200,7 +186,7 @@ def cmd_workspace(args: argparse.Namespace) -> int:
 def cmd_draw(args: argparse.Namespace) -> int:
     from vservo.report.robot_figures import arm_figure
 
-    arm = _arm(args.robot, "robot draw")
+    arm = load_arm(args.robot, "robot draw")
     out = Path(args.out) if args.out else Path(f"{arm.name}-draw.png")
     if args.ik_pose is None:
         if args.q_deg is None:
@@ -212,7 +198,7 @@ def cmd_draw(args: argparse.Namespace) -> int:
             print("  --q-deg is outside the joint limits (drawn in red)")
         print(f"wrote {out}")
         return EXIT_OK
-    x, y, z, roll, pitch, yaw = _floats(args.ik_pose, n=6, what="--ik-pose")
+    x, y, z, roll, pitch, yaw = parse_floats(args.ik_pose, n=6, what="--ik-pose")
     T = pose_from_xyz_rpy([x, y, z], np.radians([roll, pitch, yaw]))
     if arm.ik_solver == "rvm1":
         # Every closed-form solution, whatever the limits: solve with the limits opened, then
@@ -346,7 +332,7 @@ def _run_text(arm: SerialArm, r: Any) -> list[str]:
 def cmd_track(args: argparse.Namespace) -> int:
     from vservo.robots import tracking as trk
 
-    arm = _arm(args.robot, "robot track")
+    arm = load_arm(args.robot, "robot track")
     path = _build_path(args)
     q_near = _q(arm, args.q_near_deg, "--q-near-deg") if args.q_near_deg else None
     runs = []

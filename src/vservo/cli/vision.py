@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from vservo.cli.common import add_json_option, float_list, write_json
+from vservo.cli.common import add_json_option, parse_floats, write_json
 from vservo.errors import InputError
 
 _PATTERN_HELP = "board size in INNER corners, COLSxROWS (e.g. 9x6)"
@@ -28,13 +28,6 @@ def _pattern(text: str) -> tuple[int, int]:
     if cols < 2 or rows < 2:
         raise argparse.ArgumentTypeError(f"--pattern: need at least 2x2 inner corners, got {text}")
     return cols, rows
-
-
-def _floats(text: str, n: int, what: str) -> list[float]:
-    try:
-        return float_list(text, n=n, what=what)
-    except argparse.ArgumentTypeError as exc:
-        raise InputError(str(exc)) from None
 
 
 def _colors(text: str) -> list[str]:
@@ -367,11 +360,11 @@ def cmd_render(args: argparse.Namespace) -> int:
                 f"--q-deg: scenario {scenario.name} has a free camera; use --camera-pose"
             )
         arm = scenario.arm
-        q = np.radians(_floats(args.q_deg, arm.dof, "--q-deg"))
+        q = np.radians(parse_floats(args.q_deg, n=arm.dof, what="--q-deg"))
         arm.check_limits(q, "--q-deg")
         T_base_cam = scenario.T_base_cam(q)
     elif args.camera_pose is not None:
-        v = _floats(args.camera_pose, 6, "--camera-pose")
+        v = parse_floats(args.camera_pose, n=6, what="--camera-pose")
         T_base_cam = pose_from_xyz_rpy(v[:3], np.radians(v[3:]))
     else:
         T_base_cam = scenario.T_base_cam_start if args.at == "start" else scenario.T_base_cam_goal
