@@ -13,6 +13,7 @@ from vservo.geometry import (
     R_to_rpy,
     R_to_thetau,
     check_transform,
+    compose,
     invert,
     make_transform,
     pose_from_xyz_rpy,
@@ -90,6 +91,9 @@ def test_invert_and_compose(rng):
     T = random_pose(rng)
     np.testing.assert_allclose(invert(T) @ T, np.eye(4), atol=1e-12)
     np.testing.assert_allclose(invert(T), np.linalg.inv(T), atol=1e-12)
+    T2 = random_pose(rng)
+    np.testing.assert_allclose(compose(T, T2, invert(T2)), T, atol=1e-12)
+    np.testing.assert_allclose(compose(T, T2), T @ T2, atol=1e-12)
 
 
 def test_twist_transform_against_finite_motion(rng):

@@ -54,16 +54,6 @@ def check_transform(T: ArrayLike, name: str = "T") -> Array:
     return Tm
 
 
-def check_vector(v: ArrayLike, n: int, name: str = "v") -> Array:
-    """Return ``v`` as a finite (n,) float array, or raise :class:`InputError`."""
-    a = np.asarray(v, dtype=float)
-    if a.shape != (n,):
-        raise InputError(f"{name}: expected {n} values, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name}: values must be finite, got {a.tolist()}")
-    return a
-
-
 # --------------------------------------------------------------------------- building blocks
 def skew(w: ArrayLike) -> Array:
     """The (3, 3) skew-symmetric matrix ``[w]x`` with ``[w]x @ p == cross(w, p)``."""

@@ -308,18 +308,14 @@ def _pose(ctx: _Ctx, sec: str, key: str, v: Any) -> Array:
     return pose_from_xyz_rpy(xyz, np.radians(rpy))
 
 
-def _any_floats(ctx: _Ctx, sec: str, key: str, v: Any) -> Array:
-    return _floats()(ctx, sec, key, v)
-
-
 #: The schema: section -> key -> validator. Sections and keys not listed are errors.
 #: Later features add their keys here (and document them in docs/scenarios.md).
 SCHEMA: dict[str, dict[str, Validator]] = {
     "": {"name": _str(), "description": _str()},
     "robot": {
         "model": _str(),
-        "q_start_deg": _any_floats,
-        "q_goal_deg": _any_floats,
+        "q_start_deg": _floats(),
+        "q_goal_deg": _floats(),
         "camera_start": _pose,
         "camera_goal": _pose,
         "v_max_m_s": _float(min_=0.0, strict_min=True),

@@ -47,22 +47,6 @@ def load_arm(name: str, what: str) -> SerialArm:
     return robot
 
 
-def csv_floats(text: str) -> list[float]:
-    """``argparse`` type: comma-separated floats of any length."""
-    return float_list(text)
-
-
-def positive_float(text: str) -> float:
-    """``argparse`` type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
 def to_jsonable(obj: Any) -> Any:
     """Convert numpy arrays and scalars (recursively) into plain JSON types."""
     if isinstance(obj, dict):
