@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 
 from scenes import classic_toml, with_errors
+from vservo.control.ibvs import point_interaction_batch
 from vservo.errors import InputError
 from vservo.scenario import Scenario, load_scenario, parse_scenario
 from vservo.sim import RunResult, Status, simulate_batch, simulate_scenario
 from vservo.sim.run import scenario_options
+from vservo.sim.world import _least_squares, build_world, build_worlds
 
 
 def _assert_same_run(a: RunResult, b: RunResult) -> None:
@@ -116,3 +118,37 @@ def test_literature_counts_through_the_batch() -> None:
 def test_batch_checks_its_seeds() -> None:
     with pytest.raises(InputError, match="seeds"):
         simulate_batch([load_scenario("thesis-pose1")], "ibvs", seeds=[1, 2])
+
+
+def test_worlds_built_together_equal_worlds_built_alone(arm_runs: list[Scenario]) -> None:
+    """build_worlds refines the desired views of all runs at once (and shares the forward
+    kinematics at equal joints): every world equals the one build_world makes alone."""
+    free = parse_scenario(classic_toml(dt_s=1.0, max_time_s=10.0, tolerance_px=0.5), source="c")
+    scenarios = [*arm_runs, free, arm_runs[1], free]
+    for sc, w in zip(scenarios, build_worlds(scenarios), strict=True):
+        alone = build_world(sc)
+        for name in ("T_base_cam_start", "T_base_cam_goal", "T_flange_cam", "goal_uv_px"):
+            np.testing.assert_array_equal(getattr(w, name), getattr(alone, name), err_msg=name)
+        for name in ("uv_px", "xy", "Z_m", "T_camd_obj"):
+            np.testing.assert_array_equal(
+                getattr(w.goal, name), getattr(alone.goal, name), err_msg=name
+            )
+        c, ca = w.camera, alone.camera
+        assert (c.fx, c.fy, c.cx, c.cy) == (ca.fx, ca.fy, ca.cx, ca.cy)
+        assert (w.pixel_noise_px, w.seed) == (alone.pixel_noise_px, alone.seed)
+
+
+def test_pose_refinement_rows_do_not_depend_on_a_singular_row() -> None:
+    """A run whose normal matrix is singular takes the SVD path alone: the other rows keep
+    the result they have in a batch of one."""
+    rng = np.random.default_rng(3)
+    L = point_interaction_batch(rng.uniform(-0.2, 0.2, (3, 4, 2)), rng.uniform(0.3, 0.6, (3, 4)))
+    L[1] = 0.0  # no information at all: L^T L = 0
+    r = rng.normal(size=(3, 8))
+    with pytest.raises(np.linalg.LinAlgError):  # the batch cannot take the normal equations
+        np.linalg.solve(L.transpose(0, 2, 1) @ L, r[:, :6, None])
+    together = _least_squares(L, r)
+    for b in range(3):
+        np.testing.assert_array_equal(together[b], _least_squares(L[b : b + 1], r[b : b + 1])[0])
+    for b in (0, 2):  # and they are the least-squares solutions
+        np.testing.assert_allclose(together[b], np.linalg.lstsq(L[b], r[b])[0], rtol=1e-9)

@@ -39,7 +39,6 @@ from vservo.camera import Camera, project_points
 from vservo.errors import InputError
 from vservo.geometry import (
     R_to_rpy,
-    R_to_thetau,
     invert,
     pose_from_xyz_rpy,
     thetau_to_R,
@@ -47,7 +46,7 @@ from vservo.geometry import (
 )
 from vservo.robots import SerialArm
 from vservo.scenario import ModelErrors, Scenario
-from vservo.sim.world import true_camera
+from vservo.sim.world import true_camera_of
 
 Array = NDArray[np.float64]
 
@@ -308,7 +307,7 @@ class StartDraw:
 def _unit(rng: np.random.Generator, n: int) -> Array:
     while True:
         v = rng.normal(size=n)
-        norm = float(np.linalg.norm(v))
+        norm = math.sqrt(float(v @ v))  # numpy.linalg.norm's arithmetic, without its overhead
         if norm > 1e-12:
             return v / norm
 
@@ -332,11 +331,11 @@ def _draw_errors(model: ErrorModel, rng: np.random.Generator) -> dict[str, Any]:
         out["principal_point_offset_px"] = (float(d[0]), float(d[1]))
     if "hand_eye_translation_m" in m:
         d = m["hand_eye_translation_m"].draw(rng) * _unit(rng, 3)
-        out["hand_eye_xyz_m"] = tuple(float(x) for x in d)
+        out["hand_eye_xyz_m"] = tuple(d.tolist())
     if "hand_eye_rotation_deg" in m:
         angle = math.radians(m["hand_eye_rotation_deg"].draw(rng))
         rpy = np.degrees(R_to_rpy(thetau_to_R(angle * _unit(rng, 3))))
-        out["hand_eye_rpy_deg"] = tuple(float(x) for x in rpy)
+        out["hand_eye_rpy_deg"] = tuple(rpy.tolist())
     if "pixel_noise_px" in m:
         out["pixel_noise_px"] = m["pixel_noise_px"].draw(rng)
     if "object_depth_error_m" in m:
@@ -345,16 +344,27 @@ def _draw_errors(model: ErrorModel, rng: np.random.Generator) -> dict[str, Any]:
     return out
 
 
-def _visible(
-    scenario: Scenario, T_base_cam_belief: Array, T_base_cam_true: Array, cam: Camera
-) -> bool:
-    """Every point seen by the believed camera and by the true camera (``cam``)."""
-    _, vis_b, _ = scenario.features(T_base_cam_belief)
-    if not vis_b.all():
-        return False
-    T_cam_obj = invert(T_base_cam_true) @ scenario.T_base_object
-    _, vis_t, _ = project_points(cam, T_cam_obj, scenario.target.points_m)
-    return bool(vis_t.all())
+class _View:
+    """Whether every target point is in view of one camera: ``project_points(...)[1].all()``,
+    with the same arithmetic (so the same answer) and less of its overhead."""
+
+    def __init__(self, cam: Camera, points_obj_m: Array) -> None:
+        self.cam = cam
+        self.P = points_obj_m
+        self.distorted = cam.has_distortion
+        self.f = np.array([cam.fx, cam.fy])
+        self.c = np.array([cam.cx, cam.cy])
+        self.hi = np.array([cam.width_px - 1, cam.height_px - 1])
+
+    def sees_all(self, T_cam_obj: Array) -> bool:
+        if self.distorted:
+            return bool(project_points(self.cam, T_cam_obj, self.P)[1].all())
+        P = self.P @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+        Z = P[:, 2:]
+        if not (Z > 1e-9).all():
+            return False
+        uv = self.f * (P[:, :2] / Z) + self.c
+        return bool(((uv >= 0.0) & (uv <= self.hi)).all())
 
 
 def draw_start(params: CampaignParams, scenario: Scenario, start_index: int) -> StartDraw:
@@ -365,55 +375,76 @@ def draw_start(params: CampaignParams, scenario: Scenario, start_index: int) -> 
     seed of the run): the draws of one start never depend on another's.
     Raises :class:`InputError` when no candidate is accepted in :data:`MAX_START_ATTEMPTS`.
     """
-    rng_err = np.random.default_rng([params.seed, start_index, 0])
-    rng_start = np.random.default_rng([params.seed, start_index, 1])
-    noise_seed = int(np.random.SeedSequence([params.seed, start_index, 2]).generate_state(1)[0])
-    errs = _draw_errors(params.errors, rng_err)
-    model = replace(
-        ModelErrors(),
-        intrinsics_scale=errs["intrinsics_scale"],
-        principal_point_offset_px=np.array(errs["principal_point_offset_px"]),
-    )
-    cam_true = true_camera(scenario.camera, replace(scenario, errors=model))
-    T_fc_err = pose_from_xyz_rpy(
-        np.array(errs["hand_eye_xyz_m"]), np.radians(np.array(errs["hand_eye_rpy_deg"]))
-    )
-    robot = scenario.robot
-    D = params.spread_deg
-    for attempt in range(1, MAX_START_ATTEMPTS + 1):
-        if isinstance(robot, SerialArm):
+    return StartSampler(params, scenario).draw(start_index)
+
+
+class StartSampler:
+    """:func:`draw_start` for many starts of one campaign (what does not depend on the start
+    is computed once): ``StartSampler(params, scenario).draw(i) == draw_start(params,
+    scenario, i)``."""
+
+    def __init__(self, params: CampaignParams, scenario: Scenario) -> None:
+        self.params = params
+        self.scenario = scenario
+        robot = scenario.robot
+        self.arm = robot if isinstance(robot, SerialArm) else None
+        self.believed = _View(scenario.camera, scenario.target.points_m)
+        if self.arm is not None:
             assert scenario.q_start is not None
-            q_deg = np.degrees(scenario.q_start) + rng_start.uniform(-D, D, robot.dof)
-            q = np.radians(q_deg)
-            if np.any(q < robot.q_min) or np.any(q > robot.q_max):
-                continue
-            T_flange = robot.fk(q)
-            T_b = T_flange @ scenario.T_flange_cam
-            T_t = T_b @ T_fc_err
-            xyz_cam = rpy_cam = None
-            q_out: tuple[float, ...] | None = tuple(float(x) for x in q_deg)
+            self.q0_deg = np.degrees(scenario.q_start)
         else:
             xyz0, rpy0 = xyz_rpy_from_pose(scenario.T_base_cam_start)
-            xyz = xyz0 + rng_start.uniform(-params.spread_m, params.spread_m, 3)
-            rpy_deg = np.degrees(rpy0) + rng_start.uniform(-D, D, 3)
-            T_b = T_t = pose_from_xyz_rpy(xyz, np.radians(rpy_deg))
-            xyz_cam = tuple(float(x) for x in xyz)
-            rpy_cam = tuple(float(x) for x in rpy_deg)
-            q_out = None
-        if _visible(scenario, T_b, T_t, cam_true):
-            return StartDraw(
-                start_index=start_index,
-                q_start_deg=q_out,
-                camera_start_xyz_m=xyz_cam,
-                camera_start_rpy_deg=rpy_cam,
-                seed=noise_seed,
-                attempts=attempt,
-                **errs,
-            )
-    raise InputError(
-        f"--start-spread-deg {D:g}: no start accepted in {MAX_START_ATTEMPTS} draws for start "
-        f"{start_index} (every feature visible, joints inside their limits); use a smaller spread"
-    )
+            self.xyz0, self.rpy0_deg = xyz0, np.degrees(rpy0)
+
+    def draw(self, start_index: int) -> StartDraw:
+        params, scenario, arm = self.params, self.scenario, self.arm
+        rng_err = np.random.default_rng([params.seed, start_index, 0])
+        rng_start = np.random.default_rng([params.seed, start_index, 1])
+        noise_seed = int(np.random.SeedSequence([params.seed, start_index, 2]).generate_state(1)[0])
+        errs = _draw_errors(params.errors, rng_err)
+        model = ModelErrors(
+            intrinsics_scale=errs["intrinsics_scale"],
+            principal_point_offset_px=np.array(errs["principal_point_offset_px"]),
+        )
+        true_view = _View(true_camera_of(scenario.camera, model), scenario.target.points_m)
+        believed, T_obj = self.believed, scenario.T_base_object
+        T_fc_err = pose_from_xyz_rpy(
+            np.array(errs["hand_eye_xyz_m"]), np.radians(np.array(errs["hand_eye_rpy_deg"]))
+        )
+        D = params.spread_deg
+        for attempt in range(1, MAX_START_ATTEMPTS + 1):
+            if arm is not None:
+                q_deg = self.q0_deg + rng_start.uniform(-D, D, arm.dof)
+                q = np.radians(q_deg)
+                if ((q < arm.q_min) | (q > arm.q_max)).any():
+                    continue
+                T_b = arm.fk(q) @ scenario.T_flange_cam
+                T_t = T_b @ T_fc_err
+            else:
+                xyz = self.xyz0 + rng_start.uniform(-params.spread_m, params.spread_m, 3)
+                rpy_deg = self.rpy0_deg + rng_start.uniform(-D, D, 3)
+                T_b = T_t = pose_from_xyz_rpy(xyz, np.radians(rpy_deg))
+            if believed.sees_all(invert(T_b) @ T_obj) and true_view.sees_all(invert(T_t) @ T_obj):
+                if arm is not None:
+                    q_out: tuple[float, ...] | None = tuple(q_deg.tolist())
+                    xyz_cam = rpy_cam = None
+                else:
+                    q_out = None
+                    xyz_cam, rpy_cam = tuple(xyz.tolist()), tuple(rpy_deg.tolist())
+                return StartDraw(
+                    start_index=start_index,
+                    q_start_deg=q_out,
+                    camera_start_xyz_m=xyz_cam,
+                    camera_start_rpy_deg=rpy_cam,
+                    seed=noise_seed,
+                    attempts=attempt,
+                    **errs,
+                )
+        raise InputError(
+            f"--start-spread-deg {D:g}: no start accepted in {MAX_START_ATTEMPTS} draws for "
+            f"start {start_index} (every feature visible, joints inside their limits); use a "
+            "smaller spread"
+        )
 
 
 def run_scenario(scenario: Scenario, draw: StartDraw) -> Scenario:
@@ -423,37 +454,46 @@ def run_scenario(scenario: Scenario, draw: StartDraw) -> Scenario:
     exported file (:mod:`vservo.campaign.export`), so both give identical runs. An arm's goal
     is pinned to ``radians(degrees(q_goal))`` (what the export writes as ``q_goal_deg``).
     """
-    errors = draw.model_errors()
+    return run_scenarios(scenario, [draw])[0]
+
+
+def run_scenarios(scenario: Scenario, draws: Sequence[StartDraw]) -> list[Scenario]:
+    """:func:`run_scenario` of each draw (the goal, shared by all, is computed once)."""
     if isinstance(scenario.robot, SerialArm):
         arm = scenario.robot
-        assert draw.q_start_deg is not None and scenario.q_goal is not None
-        q = np.radians(np.array(draw.q_start_deg, dtype=float))
+        assert scenario.q_goal is not None
         q_goal = np.radians(np.array(pinned_goal_deg(scenario), dtype=float))
-        return replace(
-            scenario,
-            q_start=q,
-            q_goal=q_goal,
-            T_base_cam_start=arm.fk(q) @ scenario.T_flange_cam,
-            T_base_cam_goal=arm.fk(q_goal) @ scenario.T_flange_cam,
-            errors=errors,
+        T_goal = arm.fk(q_goal) @ scenario.T_flange_cam
+        out = []
+        for draw in draws:
+            assert draw.q_start_deg is not None
+            q = np.radians(np.array(draw.q_start_deg, dtype=float))
+            out.append(
+                replace(
+                    scenario,
+                    q_start=q,
+                    q_goal=q_goal.copy(),  # each run its own arrays, as if built alone
+                    T_base_cam_start=arm.fk(q) @ scenario.T_flange_cam,
+                    T_base_cam_goal=T_goal.copy(),
+                    errors=draw.model_errors(),
+                )
+            )
+        return out
+    out = []
+    for draw in draws:
+        assert draw.camera_start_xyz_m is not None and draw.camera_start_rpy_deg is not None
+        T = pose_from_xyz_rpy(
+            np.array(draw.camera_start_xyz_m, dtype=float),
+            np.radians(np.array(draw.camera_start_rpy_deg, dtype=float)),
         )
-    assert draw.camera_start_xyz_m is not None and draw.camera_start_rpy_deg is not None
-    T = pose_from_xyz_rpy(
-        np.array(draw.camera_start_xyz_m, dtype=float),
-        np.radians(np.array(draw.camera_start_rpy_deg, dtype=float)),
-    )
-    return replace(scenario, T_base_cam_start=T, errors=errors)
+        out.append(replace(scenario, T_base_cam_start=T, errors=draw.model_errors()))
+    return out
 
 
 def pinned_goal_deg(scenario: Scenario) -> list[float]:
     """An arm scenario's goal joints (deg) as the campaign and its exports use them."""
     assert scenario.q_goal is not None
     return [float(x) for x in np.degrees(scenario.q_goal)]
-
-
-def hand_eye_rotation_vector_rad(draw: StartDraw) -> Array:
-    """(3,) theta-u of the drawn hand-eye rotation error (rad)."""
-    return R_to_thetau(draw.model_errors().T_flange_cam_error[:3, :3])
 
 
 # --------------------------------------------------------------------------- runs, chunks

@@ -17,10 +17,10 @@ from typing import Any
 from vservo.campaign.plan import (
     Chunk,
     StartDraw,
-    hand_eye_rotation_vector_rad,
     run_scenario,
+    run_scenarios,
 )
-from vservo.geometry import xyz_rpy_from_pose
+from vservo.geometry import R_to_thetau, xyz_rpy_from_pose
 from vservo.robots import SerialArm
 from vservo.scenario import Scenario
 from vservo.sim import RunResult, simulate_batch
@@ -103,29 +103,41 @@ def _float_or_none(x: Any) -> float | None:
 
 
 def make_row(
-    run_index: int, draw: StartDraw, scenario: Scenario, result: RunResult
+    run_index: int,
+    draw: StartDraw,
+    scenario: Scenario,
+    result: RunResult,
+    *,
+    run: Scenario | None = None,
+    limits: JointLimits | None = None,
 ) -> dict[str, Any]:
-    """The row of one run (keys :data:`COLUMNS`, plain Python values, SI units)."""
-    sc = run_scenario(scenario, draw)
+    """The row of one run (keys :data:`COLUMNS`, plain Python values, SI units).
+
+    ``run``: the run's scenario, ``run_scenario(scenario, draw)`` (built here when None);
+    ``limits``: ``JointLimits.from_robot(scenario.robot)`` for an arm (likewise).
+    """
+    sc = run_scenario(scenario, draw) if run is None else run
     xyz, rpy = xyz_rpy_from_pose(sc.T_base_cam_start)
     extra = result.extra
     move = result.planned_move  # what a look-then-move planned (nmt), None otherwise
     bound: float | None = None
     if isinstance(sc.robot, SerialArm) and sc.q_start is not None and sc.q_goal is not None:
-        bound = minimum_time(sc.q_start, sc.q_goal, JointLimits.from_robot(sc.robot)).duration_s
+        lim = JointLimits.from_robot(sc.robot) if limits is None else limits
+        bound = minimum_time(sc.q_start, sc.q_goal, lim).duration_s
     err = sc.errors
     return {
         "run_index": run_index,
         "start_index": draw.start_index,
         "controller": result.controller,
         "seed": draw.seed,
-        "q_start_rad": None if sc.q_start is None else [float(x) for x in sc.q_start],
-        "camera_start_xyz_m": [float(x) for x in xyz],
-        "camera_start_rpy_rad": [float(x) for x in rpy],
+        "q_start_rad": None if sc.q_start is None else sc.q_start.tolist(),
+        "camera_start_xyz_m": xyz.tolist(),
+        "camera_start_rpy_rad": rpy.tolist(),
         "intrinsics_scale": err.intrinsics_scale,
-        "principal_point_offset_px": [float(x) for x in err.principal_point_offset_px],
-        "hand_eye_translation_error_m": [float(x) for x in err.T_flange_cam_error[:3, 3]],
-        "hand_eye_rotation_error_rad": [float(x) for x in hand_eye_rotation_vector_rad(draw)],
+        "principal_point_offset_px": err.principal_point_offset_px.tolist(),
+        "hand_eye_translation_error_m": err.T_flange_cam_error[:3, 3].tolist(),
+        # hand_eye_rotation_vector_rad(draw), from the run's own T_flange_cam_error
+        "hand_eye_rotation_error_rad": R_to_thetau(err.T_flange_cam_error[:3, :3]).tolist(),
         "object_depth_error_m": err.object_depth_error_m,
         "pixel_noise_px": err.pixel_noise_px
         if err.pixel_noise_px is not None
@@ -147,10 +159,12 @@ def make_row(
 
 def run_chunk(task: ChunkTask) -> list[dict[str, Any]]:
     """Simulate the runs of one chunk (one batch); rows in run-index order."""
-    scenarios = [run_scenario(task.scenario, d) for d in task.draws]
+    scenarios = run_scenarios(task.scenario, task.draws)
     results = simulate_runs(scenarios, task.chunk.controller)
     indices = task.chunk.run_indices(task.starts)
+    robot = task.scenario.robot
+    limits = JointLimits.from_robot(robot) if isinstance(robot, SerialArm) else None
     return [
-        make_row(k, d, task.scenario, r)
-        for k, d, r in zip(indices, task.draws, results, strict=True)
+        make_row(k, d, task.scenario, r, run=sc, limits=limits)
+        for k, d, r, sc in zip(indices, task.draws, results, scenarios, strict=True)
     ]

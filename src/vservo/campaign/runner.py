@@ -28,7 +28,7 @@ from vservo.campaign.plan import (
     CampaignParams,
     Chunk,
     StartDraw,
-    draw_start,
+    StartSampler,
     interleaved,
     make_chunks,
 )
@@ -61,7 +61,8 @@ class Plan:
 
 def plan_campaign(params: CampaignParams, scenario: Scenario) -> Plan:
     """Draw every start (:func:`vservo.campaign.plan.draw_start`)."""
-    draws = tuple(draw_start(params, scenario, i) for i in range(params.starts))
+    sampler = StartSampler(params, scenario)
+    draws = tuple(sampler.draw(i) for i in range(params.starts))
     return Plan(draws, sum(d.attempts for d in draws))
 
 

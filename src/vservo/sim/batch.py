@@ -33,7 +33,7 @@ from vservo.sim.run import (
     settings_from_scenario,
     simulate,
 )
-from vservo.sim.world import World, build_world
+from vservo.sim.world import World, build_worlds
 
 #: Most runs stepped together (a larger group is cut in pieces of this size).
 MAX_LOCKSTEP = 256
@@ -72,9 +72,9 @@ def simulate_batch(
         raise InputError(f"seeds: {len(seeds)} given for {len(scenarios)} scenarios")
     out: list[RunResult | None] = [None] * len(scenarios)
     groups: dict[tuple[Any, ...], list[tuple[int, _Run]]] = {}
-    for i, sc in enumerate(scenarios):
-        opts = scenario_options(sc, options)
-        world = build_world(sc)
+    all_opts = [scenario_options(sc, options) for sc in scenarios]
+    worlds = build_worlds(scenarios)  # the desired views of all the runs refined together
+    for i, (sc, opts, world) in enumerate(zip(scenarios, all_opts, worlds, strict=True)):
         ctrl = make_controller(controller, opts)
         settings = settings_from_scenario(sc, opts)
         measure = get_measure(sc.sim.vision)

@@ -27,8 +27,10 @@ transform (``T_flange_cam = I``, the hand-eye error is ignored).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,8 +41,8 @@ from vservo.control.ibvs import point_interaction_batch
 from vservo.errors import VisionError
 from vservo.geometry import invert, invert_batch, se3_exp_batch
 from vservo.linalg import solve_task_batch
-from vservo.robots import FreeCamera, Robot
-from vservo.scenario import Scenario, Target
+from vservo.robots import FreeCamera, Robot, SerialArm
+from vservo.scenario import ModelErrors, Scenario, Target
 
 Array = NDArray[np.float64]
 
@@ -125,7 +127,11 @@ class World(CameraOnRobot):
 
 def true_camera(believed: Camera, scenario: Scenario) -> Camera:
     """The true intrinsics given the believed ones and ``scenario.errors``."""
-    e = scenario.errors
+    return true_camera_of(believed, scenario.errors)
+
+
+def true_camera_of(believed: Camera, e: ModelErrors) -> Camera:
+    """The true intrinsics given the believed ones and the errors ``e`` (:func:`true_camera`)."""
     dist = believed.distortion if e.distortion_true is None else e.distortion_true
     return believed.with_intrinsics(
         fx=believed.fx * e.intrinsics_scale,
@@ -205,12 +211,20 @@ def refine_T_cam_obj_batch(
 
 def _least_squares(L: Array, r: Array) -> Array:
     """``L_b^+ r_b`` (B, 6) for full-column-rank ``L`` (B, m, 6): the normal equations, or
-    :func:`vservo.linalg.solve_task_batch` for the batch when one of them is singular."""
+    :func:`vservo.linalg.solve_task_batch` for a run whose normal matrix is singular (run by
+    run then, so that a row's result never depends on the others)."""
     Lt = L.transpose(0, 2, 1)
+    A, y = Lt @ L, Lt @ r[:, :, None]
     try:
-        return np.asarray(np.linalg.solve(Lt @ L, Lt @ r[:, :, None])[:, :, 0], dtype=float)
+        return np.asarray(np.linalg.solve(A, y)[:, :, 0], dtype=float)
     except np.linalg.LinAlgError:
-        return solve_task_batch(L, r, 0.0, 0.0)[0]
+        out = np.empty((L.shape[0], L.shape[2]))
+        for b in range(L.shape[0]):
+            try:
+                out[b] = np.linalg.solve(A[b : b + 1], y[b : b + 1])[0, :, 0]
+            except np.linalg.LinAlgError:
+                out[b] = solve_task_batch(L[b : b + 1], r[b : b + 1], 0.0, 0.0)[0][0]
+        return out
 
 
 def estimate_T_cam_obj(belief: Belief, uv_px: Array, T_init: Array | None = None) -> Array:
@@ -232,6 +246,61 @@ def estimate_T_cam_obj(belief: Belief, uv_px: Array, T_init: Array | None = None
 
 def build_world(scenario: Scenario) -> World:
     """The true world and the belief of ``scenario`` (see the module docstring)."""
+    return build_worlds([scenario])[0]
+
+
+def build_worlds(scenarios: Sequence[Scenario]) -> list[World]:
+    """:func:`build_world` of every scenario, in order; each world equals the one built alone.
+
+    The costly part of a world, the refinement of the desired view, runs once for all the
+    scenarios with the same number of points (:func:`refine_T_cam_obj_batch`, row by row);
+    forward kinematics at equal joints on the same robot are computed once (a campaign's
+    runs share their goal).
+    """
+    fk_memo: dict[tuple[int, bytes], Array] = {}
+
+    def fk(robot: Robot, q: Array) -> Array:
+        key = (id(robot), np.asarray(q, dtype=float).tobytes())
+        T = fk_memo.get(key)
+        if T is None:
+            assert isinstance(robot, SerialArm)
+            T = fk_memo[key] = robot.fk(q)
+        return T
+
+    parts = [_world_part(s, fk) for s in scenarios]
+    # The desired views: refined together (per number of points), PnP where that fails.
+    T_camd_obj: dict[int, Array] = {}
+    by_points: dict[int, list[int]] = {}
+    for i, p in enumerate(parts):
+        by_points.setdefault(len(p.belief.points_obj_m), []).append(i)
+    for idx in by_points.values():
+        T, ok = refine_T_cam_obj_batch(
+            np.array([parts[i].xy_goal for i in idx]),
+            np.array([parts[i].belief.points_obj_m for i in idx]),
+            np.array([parts[i].T_camd_obj_init for i in idx]),
+        )
+        for j, i in enumerate(idx):
+            T_camd_obj[i] = T[j] if ok[j] else estimate_T_cam_obj(parts[i].belief, parts[i].uv_goal)
+    return [
+        _finish_world(s, p, T_camd_obj[i])
+        for i, (s, p) in enumerate(zip(scenarios, parts, strict=True))
+    ]
+
+
+class _WorldPart(NamedTuple):
+    """What :func:`build_worlds` computes of a world before the desired view."""
+
+    camera: Camera
+    belief: Belief
+    T_fc_true: Array
+    T_start: Array
+    T_goal: Array
+    uv_goal: Array
+    xy_goal: Array
+    T_camd_obj_init: Array
+
+
+def _world_part(scenario: Scenario, fk: Callable[[Robot, Array], Array]) -> _WorldPart:
     e = scenario.errors
     believed_cam = scenario.camera
     cam = true_camera(believed_cam, scenario)
@@ -245,8 +314,8 @@ def build_world(scenario: Scenario) -> World:
         T_fc_belief = scenario.T_flange_cam
         T_fc_true = scenario.T_flange_cam @ e.T_flange_cam_error
         assert scenario.q_start is not None and scenario.q_goal is not None
-        T_start = robot.fk(scenario.q_start) @ T_fc_true
-        T_goal = robot.fk(scenario.q_goal) @ T_fc_true
+        T_start = fk(robot, scenario.q_start) @ T_fc_true
+        T_goal = fk(robot, scenario.q_goal) @ T_fc_true
     belief = Belief(
         robot=robot,
         camera=believed_cam,
@@ -270,31 +339,39 @@ def build_world(scenario: Scenario) -> World:
         T_goal_belief = T_goal
     else:
         assert scenario.q_goal is not None
-        T_goal_belief = robot.fk(scenario.q_goal) @ T_fc_belief
-    T_camd_obj = estimate_T_cam_obj(belief, uv_goal, invert(T_goal_belief) @ scenario.T_base_object)
+        T_goal_belief = fk(robot, scenario.q_goal) @ T_fc_belief
+    return _WorldPart(
+        camera=cam,
+        belief=belief,
+        T_fc_true=T_fc_true,
+        T_start=T_start,
+        T_goal=T_goal,
+        uv_goal=uv_goal,
+        xy_goal=normalize_pixels(believed_cam, uv_goal),
+        T_camd_obj_init=invert(T_goal_belief) @ scenario.T_base_object,
+    )
+
+
+def _finish_world(scenario: Scenario, p: _WorldPart, T_camd_obj: Array) -> World:
+    e = scenario.errors
     Z_goal = (scenario.target.points_m @ T_camd_obj[:3, :3].T + T_camd_obj[:3, 3])[:, 2]
     Z_goal = Z_goal + e.object_depth_error_m
-    goal = Goal(
-        uv_px=uv_goal,
-        xy=normalize_pixels(believed_cam, uv_goal),
-        Z_m=Z_goal,
-        T_camd_obj=T_camd_obj,
-    )
+    goal = Goal(uv_px=p.uv_goal, xy=p.xy_goal, Z_m=Z_goal, T_camd_obj=T_camd_obj)
     noise = e.pixel_noise_px if e.pixel_noise_px is not None else scenario.sim.pixel_noise_px
     seed = e.seed if e.seed is not None else scenario.sim.seed
     return World(
         name=scenario.name,
-        robot=robot,
-        camera=cam,
-        T_flange_cam=T_fc_true,
+        robot=scenario.robot,
+        camera=p.camera,
+        T_flange_cam=p.T_fc_true,
         T_base_object=scenario.T_base_object,
         points_obj_m=scenario.target.points_m,
         target=scenario.target,
-        belief=belief,
+        belief=p.belief,
         goal=goal,
-        goal_uv_px=uv_goal,
-        T_base_cam_start=T_start,
-        T_base_cam_goal=T_goal,
+        goal_uv_px=p.uv_goal,
+        T_base_cam_start=p.T_start,
+        T_base_cam_goal=p.T_goal,
         q_start=scenario.q_start,
         q_goal=scenario.q_goal,
         pixel_noise_px=float(noise),
