@@ -409,6 +409,20 @@ def test_docs_list_every_column_and_json_field() -> None:
         assert f"`{field}`" in doc, field
 
 
+def test_docs_and_help_give_the_default_chunk(capsys) -> None:
+    """--chunk-starts's default (one lockstep batch of the largest size) as the docs and
+    --help state it (the parser does not import the campaign package, to start fast)."""
+    from vservo.campaign.plan import DEFAULT_CHUNK_STARTS
+    from vservo.sim.batch import MAX_LOCKSTEP
+
+    assert DEFAULT_CHUNK_STARTS == MAX_LOCKSTEP
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "campaign.md").read_text()
+    assert f"| `--chunk-starts N` | starts per chunk (default {DEFAULT_CHUNK_STARTS}," in doc
+    with pytest.raises(SystemExit):
+        main(["campaign", "--help"])
+    assert f"(default {DEFAULT_CHUNK_STARTS})" in " ".join(capsys.readouterr().out.split())
+
+
 def test_progress_bar_on_a_terminal_shows_counts_per_status() -> None:
     import io
 

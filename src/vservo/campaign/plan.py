@@ -46,6 +46,7 @@ from vservo.geometry import (
 )
 from vservo.robots import SerialArm
 from vservo.scenario import ModelErrors, Scenario
+from vservo.sim.batch import MAX_LOCKSTEP
 from vservo.sim.world import true_camera_of
 
 Array = NDArray[np.float64]
@@ -53,8 +54,9 @@ Array = NDArray[np.float64]
 #: Candidates drawn for one start before the campaign gives up (the spread is then too wide
 #: for the image or the limits).
 MAX_START_ATTEMPTS = 10_000
-#: Starts per chunk: a chunk is one controller's runs for this many consecutive starts.
-DEFAULT_CHUNK_STARTS = 100
+#: Starts per chunk: a chunk is one controller's runs for this many consecutive starts, one
+#: lockstep batch; the default is the largest batch (the cheapest run-step: docs/campaign.md).
+DEFAULT_CHUNK_STARTS = MAX_LOCKSTEP
 
 DISTRIBUTIONS: tuple[str, ...] = ("fixed", "uniform", "normal")
 

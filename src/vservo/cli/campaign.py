@@ -161,7 +161,7 @@ def run_parser() -> argparse.ArgumentParser:
         type=_positive_int("--chunk-starts"),
         default=None,
         metavar="N",
-        help="starts per chunk, the unit of work, batch and Parquet part (default 100)",
+        help="starts per chunk, the unit of work, batch and Parquet part (default 256)",
     )
     p.add_argument(
         "--resume",
