@@ -442,3 +442,31 @@ def test_progress_bar_on_a_terminal_shows_counts_per_status() -> None:
     show.close()
     text = term.getvalue()
     assert "4/10" in text and "converged 3, timeout 1" in text and "run/s" in text
+
+
+def test_start_visibility_test_agrees_with_project_points() -> None:
+    """The start sampler's quick visibility test gives project_points' answer, with and
+    without lens distortion, on poses that see all, some or none of the points."""
+    from vservo.camera import project_points
+    from vservo.campaign.plan import _View
+    from vservo.geometry import invert, se3_exp
+    from vservo.scenario import load_scenario
+
+    sc = load_scenario("thesis-pose1")
+    P = sc.target.points_m
+    distorted = sc.camera.with_intrinsics(distortion=np.array([-0.2, 0.05, 1e-3, -1e-3, 0.0]))
+    rng = np.random.default_rng(5)
+    for cam in (sc.camera, distorted):
+        view = _View(cam, P)
+        answers = []
+        for _ in range(1500):
+            dT = se3_exp(np.r_[rng.normal(0, 0.03, 3), rng.normal(0, 0.4, 3)])
+            T_cam_obj = invert(sc.T_base_cam_start @ dT) @ sc.T_base_object
+            expected = bool(project_points(cam, T_cam_obj, P)[1].all())
+            assert view.sees_all(T_cam_obj) is expected
+            answers.append(expected)
+        assert 0.1 < np.mean(answers) < 0.9  # both answers were tested
+        behind = (
+            invert(sc.T_base_cam_start @ se3_exp(np.r_[0, 0, 0, np.pi, 0, 0])) @ sc.T_base_object
+        )
+        assert (project_points(cam, behind, P)[2] < 0).all() and not view.sees_all(behind)

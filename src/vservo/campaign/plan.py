@@ -347,26 +347,31 @@ def _draw_errors(model: ErrorModel, rng: np.random.Generator) -> dict[str, Any]:
 
 
 class _View:
-    """Whether every target point is in view of one camera: ``project_points(...)[1].all()``,
-    with the same arithmetic (so the same answer) and less of its overhead."""
+    """Whether every target point is in view of one camera: ``project_points(...)[1].all()``
+    with the same arithmetic, so the same answer (numpy's transform of the points, then per
+    point the IEEE divisions, products and sums ``project`` makes, on Python floats: a
+    handful of points costs less than the numpy calls)."""
 
     def __init__(self, cam: Camera, points_obj_m: Array) -> None:
         self.cam = cam
         self.P = points_obj_m
         self.distorted = cam.has_distortion
-        self.f = np.array([cam.fx, cam.fy])
-        self.c = np.array([cam.cx, cam.cy])
-        self.hi = np.array([cam.width_px - 1, cam.height_px - 1])
+        self.fx, self.fy, self.cx, self.cy = cam.fx, cam.fy, cam.cx, cam.cy
+        self.u_max, self.v_max = cam.width_px - 1, cam.height_px - 1
 
     def sees_all(self, T_cam_obj: Array) -> bool:
         if self.distorted:
             return bool(project_points(self.cam, T_cam_obj, self.P)[1].all())
         P = self.P @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
-        Z = P[:, 2:]
-        if not (Z > 1e-9).all():
-            return False
-        uv = self.f * (P[:, :2] / Z) + self.c
-        return bool(((uv >= 0.0) & (uv <= self.hi)).all())
+        fx, fy, cx, cy, u_max, v_max = self.fx, self.fy, self.cx, self.cy, self.u_max, self.v_max
+        for x, y, z in P.tolist():
+            if not z > 1e-9:
+                return False
+            u = fx * (x / z) + cx
+            v = fy * (y / z) + cy
+            if not (0.0 <= u <= u_max and 0.0 <= v <= v_max):
+                return False
+        return True
 
 
 def draw_start(params: CampaignParams, scenario: Scenario, start_index: int) -> StartDraw:
