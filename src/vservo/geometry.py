@@ -298,31 +298,42 @@ def invert_batch(T: Array) -> Array:
     return out
 
 
+#: ``xi @ _HAT``: the 4 x 4 twist matrices ``[[[w]x, v], [0, 0]]`` (flattened) of twists
+#: ``xi = (v, w)`` (B, 6); each entry is one component of ``xi`` or 0.
+_HAT = np.zeros((6, 16))
+for _i, _j, _sign in ((0, 3, 1), (1, 7, 1), (2, 11, 1), (5, 1, -1), (4, 2, 1), (5, 4, 1),
+                      (3, 6, -1), (4, 8, -1), (3, 9, 1)):  # fmt: skip
+    _HAT[_i, _j] = _sign
+_HAT.setflags(write=False)
+_I4 = np.eye(4)
+_I4.setflags(write=False)
+
+
 def se3_exp_batch(xi: Array) -> Array:
-    """:func:`se3_exp` of twists (B, 6): displacements (B, 4, 4)."""
+    """:func:`se3_exp` of twists (B, 6): displacements (B, 4, 4).
+
+    With ``X`` the 4 x 4 twist matrix and ``theta = |w|``, ``X^4 = -theta^2 X^2`` gives the
+    series in closed form, ``exp(X) = I + X + b X^2 + c X^3`` with ``b = (1 - cos theta) /
+    theta^2`` and ``c = (theta - sin theta) / theta^3`` (its rotation block is Rodrigues'
+    formula, its translation ``V v``): a few whole-array operations, whatever B.
+    """
     B = xi.shape[0]
     w = xi[:, 3:]
     th2 = (w * w).sum(axis=1)
-    small = th2 < 1e-18
-    if small.any():
-        th2s = np.where(small, 1.0, th2)  # small rows take the series' constants below
-        th = np.sqrt(th2s)
-        sn = np.sin(th)
-        a = np.where(small, 1.0, sn / th)[:, None, None]
-        b = np.where(small, 0.5, (1.0 - np.cos(th)) / th2s)[:, None, None]
-        c = np.where(small, 1.0 / 6.0, (th - sn) / (th2s * th))[:, None, None]
-    else:  # the same numbers without the selections (one call each fewer)
-        th = np.sqrt(th2)
-        sn = np.sin(th)
-        a = (sn / th)[:, None, None]
-        b = ((1.0 - np.cos(th)) / th2)[:, None, None]
-        c = ((th - sn) / (th2 * th))[:, None, None]
-    W = skew_batch(w)
-    W2 = W @ W
-    E = np.zeros((B, 4, 4))
-    E[:, :3, :3] = _I3 + a * W + b * W2
-    E[:, :3, 3] = ((_I3 + b * W + c * W2) @ xi[:, :3, None])[:, :, 0]
-    E[:, 3, 3] = 1.0
+    small = th2 < 1e-18 if th2.min() < 1e-18 else None
+    if small is not None:  # near-zero rotations take the series' limits b = 1/2, c = 1/6
+        th2 = np.where(small, 1.0, th2)
+    th = np.sqrt(th2)
+    b = (1.0 - np.cos(th)) / th2
+    c = (th - np.sin(th)) / (th2 * th)
+    if small is not None:
+        b[small] = 0.5
+        c[small] = 1.0 / 6.0
+    X = (xi @ _HAT).reshape(B, 4, 4)
+    X2 = X @ X
+    E = X + _I4
+    E += b[:, None, None] * X2
+    E += c[:, None, None] * (X2 @ X)
     return E
 
 

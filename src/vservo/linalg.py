@@ -9,11 +9,19 @@ the fast scheme's Gauss-Newton steps (:mod:`vservo.control.fast`) and Cartesian 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+
+try:  # the inversion gufunc of numpy.linalg (private, present in numpy 1.x and 2.x)
+    from numpy.linalg import _umath_linalg
+
+    _gufunc_inv: Any = _umath_linalg.inv
+except (ImportError, AttributeError):  # pragma: no cover - another numpy
+    _gufunc_inv = None
 
 #: Reciprocal condition number estimate of ``J^T J`` above which :func:`solve_task_batch`
 #: takes the fast normal-equations path; below it the SVD decides (and measures the rank).
@@ -66,11 +74,12 @@ def solve_task_batch(
     the caller reports ``singular``.
 
     For a tall, well-conditioned J (the usual case: 8 x 6 for four points) the normal
-    equations are solved with the inverse of ``A = J^T J``, which also gives the condition
-    estimate ``rc = 1 / (trace(A) ||A^-1||_1)`` (the trace bounds ``||A||_2`` from above, so
-    ``sqrt(rc)`` is below ``r`` by at most ``n^(3/4)``): the same ``J^+ e`` for full column rank
-    at a fraction of the cost of the SVD, which decides (and measures the rank) for the
-    other rows. Each row's numbers depend on that row alone (not on the batch).
+    equations are solved with the inverse of ``A = J^T J``, which also gives the bound
+    ``rc = 1 / (trace(A) trace(A^-1)) <= r^2`` (``r^2 / n^2 <= rc``): rows with ``rc`` above
+    ``(10 dls_ratio)^2`` (and :data:`FAST_RCOND`) are surely full rank and outside the damped
+    region, and get the same ``J^+ e`` at a fraction of the cost of the SVD, which decides
+    (and measures the rank) for the other rows. Each row's numbers depend on that row alone
+    (not on the batch).
     """
     B, m, n = J.shape
     if damping > 0.0:
@@ -85,19 +94,18 @@ def solve_task_batch(
     if m >= n:
         Jt = J.transpose(0, 2, 1)
         A = Jt @ J
-        try:
-            Ainv = np.linalg.inv(A)
-        except np.linalg.LinAlgError:  # an exactly singular row: the SVD decides for all
-            Ainv = None
-        if Ainv is not None:
-            inv_norm1 = np.abs(Ainv).sum(axis=1).max(axis=1)
-            rc = 1.0 / (np.trace(A, axis1=1, axis2=2) * inv_norm1)
+        with np.errstate(invalid="ignore", divide="ignore"):  # singular rows: NaN, decided below
+            Ainv = _inverse_or_nan(A)
+            # trace(A) >= lambda_max and trace(A^-1) >= 1 / lambda_min (A symmetric positive
+            # definite), so rc <= (sigma_min / sigma_max)^2 = r^2: a safe bound.
+            rc = 1.0 / np.einsum("bii,bjj->b", A, Ainv)
             r_est = np.sqrt(rc)
-            fast = (rc > FAST_RCOND) & (r_est > 10.0 * dls_ratio)
-            # Computed for every row alike, so that a row's bits do not depend on the others.
-            x_fast = (Ainv @ (Jt @ e[:, :, None]))[:, :, 0]
-            if fast.all():
-                return x_fast, r_est
+        threshold = max(FAST_RCOND, (10.0 * dls_ratio) ** 2)
+        # Computed for every row alike, so that a row's bits do not depend on the others.
+        x_fast = (Ainv @ (Jt @ e[:, :, None]))[:, :, 0]
+        if rc.min() > threshold:
+            return x_fast, r_est
+        fast = rc > threshold
     x = np.empty((B, n))
     ratio = np.empty(B)
     todo = np.ones(B, dtype=bool)
@@ -107,6 +115,29 @@ def solve_task_batch(
         todo = ~fast
     x[todo], ratio[todo] = _solve_svd(J[todo], e[todo], rcond, dls_ratio, dls_max)
     return x, ratio
+
+
+def _inverse_or_nan(A: Array) -> Array:
+    """Inverses (B, n, n) of the matrices ``A``; NaN rows where one is singular.
+
+    numpy's own inversion kernel (the gufunc behind :func:`numpy.linalg.inv`) without the
+    wrapper's per-call checks, which cost twice the inversion of a 6 x 6 matrix; where numpy
+    does not expose it, :func:`numpy.linalg.inv` row by row.
+    """
+    if _gufunc_inv is not None:  # a singular row: NaN (and numpy's "invalid" flag)
+        out: Array = _gufunc_inv(A, signature="d->d")
+        return out
+    try:
+        return np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return np.array([_inverse_row(a) for a in A])
+
+
+def _inverse_row(a: Array) -> Array:
+    try:
+        return np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        return np.full_like(a, np.nan)
 
 
 def _solve_svd(

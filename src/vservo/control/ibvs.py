@@ -42,23 +42,31 @@ def point_interaction(xy: Array, Z: Array) -> Array:
     return point_interaction_batch(xy[None], Z[None])[0]
 
 
+#: ``_MONOMIALS @ _L_OF_MONOMIALS``: a point's two rows of the interaction matrix from the
+#: products ``m_i m_j`` of ``m = (1, x, y, 1/Z)`` (flat index ``4 i + j``), each entry a sum of
+#: +-1 times one or two of them: ``[-1/Z, 0, x/Z, x y, -(1 + x^2), y]`` and
+#: ``[0, -1/Z, y/Z, 1 + y^2, -x y, -x]``.
+_L_OF_MONOMIALS = np.zeros((16, 12))
+for _m, _col, _sign in ((3, 0, -1), (7, 2, 1), (6, 3, 1), (0, 4, -1), (5, 4, -1), (2, 5, 1),
+                        (3, 7, -1), (11, 8, 1), (0, 9, 1), (10, 9, 1), (6, 10, -1),
+                        (1, 11, -1)):  # fmt: skip
+    _L_OF_MONOMIALS[_m, _col] = _sign
+_L_OF_MONOMIALS.setflags(write=False)
+
+
 def point_interaction_batch(xy: Array, Z: Array) -> Array:
-    """Interaction matrices (B, 2N, 6) of points ``xy`` (B, N, 2) at depths ``Z`` (B, N) m."""
+    """Interaction matrices (B, 2N, 6) of points ``xy`` (B, N, 2) at depths ``Z`` (B, N) m.
+
+    Built from the products of ``(1, x, y, 1/Z)`` with one matrix product (the same numbers
+    as writing the twelve entries one by one, in a few whole-array operations).
+    """
     B, N = Z.shape
-    x, y = xy[..., 0], xy[..., 1]
-    iz = 1.0 / Z
-    L = np.zeros((B, N, 2, 6))
-    L[:, :, 0, 0] = -iz
-    L[:, :, 0, 2] = x * iz
-    L[:, :, 0, 3] = x * y
-    L[:, :, 0, 4] = -(1.0 + x * x)
-    L[:, :, 0, 5] = y
-    L[:, :, 1, 1] = -iz
-    L[:, :, 1, 2] = y * iz
-    L[:, :, 1, 3] = 1.0 + y * y
-    L[:, :, 1, 4] = -L[:, :, 0, 3]
-    L[:, :, 1, 5] = -x
-    return L.reshape(B, 2 * N, 6)
+    m = np.empty((4, B * N))  # points along the last axis: long inner loops whatever B
+    m[0] = 1.0
+    m[1:3] = xy.reshape(B * N, 2).T
+    np.divide(1.0, Z.reshape(B * N), out=m[3])
+    products = (m[:, None, :] * m[None, :, :]).reshape(16, B * N)
+    return (_L_OF_MONOMIALS.T @ products).T.reshape(B, 2 * N, 6)
 
 
 def ibvs_task(

@@ -70,46 +70,50 @@ def supports_lockstep(world: World, controller: Controller, measure: Any) -> boo
 
 
 class _Noise:
-    """Each run's measurement noise, drawn from its own generator in blocks of images."""
+    """Each run's measurement noise, drawn from its own generator in blocks of images and
+    scaled when drawn (``0 + sigma z``: numpy's ``normal(0, sigma)``, the same numbers)."""
 
     def __init__(self, worlds: Sequence[World], rngs: Sequence[np.random.Generator]) -> None:
-        self.n = len(worlds[0].points_obj_m)
+        self.n = n = len(worlds[0].points_obj_m)
         self.rngs = list(rngs)
-        self.px = np.array([w.pixel_noise_px for w in worlds])
-        self.z = np.array([w.depth_noise_m for w in worlds])
-        self.buf = np.zeros((len(worlds), NOISE_BLOCK, 3 * self.n))
-        self.has_px = self.px > 0
-        self.has_z = self.z > 0
-        self.any = bool(self.has_px.any() or self.has_z.any())
+        self.px = [w.pixel_noise_px for w in worlds]
+        self.z = [w.depth_noise_m for w in worlds]
+        self.any = any(v > 0 for v in self.px + self.z)
+        #: (B, NOISE_BLOCK, N, 2) pixel and (B, NOISE_BLOCK, N) depth noise (zero when off).
+        self.uv = np.zeros((len(worlds), NOISE_BLOCK, n, 2))
+        self.Z = np.zeros((len(worlds), NOISE_BLOCK, n))
 
     def take(self, rows: NDArray[np.intp]) -> None:
-        self.rngs = [self.rngs[int(i)] for i in rows]
-        for name in ("px", "z", "buf", "has_px", "has_z"):
-            setattr(self, name, getattr(self, name)[rows])
+        keep = rows.tolist()
+        self.rngs = [self.rngs[i] for i in keep]
+        self.px = [self.px[i] for i in keep]
+        self.z = [self.z[i] for i in keep]
+        self.uv, self.Z = self.uv[rows], self.Z[rows]
+
+    def _draw(self) -> None:
+        """The next NOISE_BLOCK images of every run: one draw per run, as image by image."""
+        n, n2 = self.n, 2 * self.n
+        for b, rng in enumerate(self.rngs):
+            px, z = self.px[b], self.z[b]
+            if px > 0 and z > 0:
+                g = rng.standard_normal((NOISE_BLOCK, 3 * n))
+                self.uv[b] = (0.0 + px * g[:, :n2]).reshape(NOISE_BLOCK, n, 2)
+                self.Z[b] = 0.0 + z * g[:, n2:]
+            elif px > 0:
+                self.uv[b] = (0.0 + px * rng.standard_normal((NOISE_BLOCK, n2))).reshape(
+                    NOISE_BLOCK, n, 2
+                )
+            elif z > 0:
+                self.Z[b] = 0.0 + z * rng.standard_normal((NOISE_BLOCK, n))
 
     def add(self, k: int, uv: Array, Z: Array) -> tuple[Array, Array]:
         """Measured pixels and depths of image ``k``: ``uv + noise``, ``Z + noise``."""
         if not self.any:
             return uv, Z
         j = k % NOISE_BLOCK
-        n2 = 2 * self.n
-        if j == 0:  # one draw per run for the next NOISE_BLOCK images, as image by image
-            for b, rng in enumerate(self.rngs):
-                if self.has_px[b] and self.has_z[b]:
-                    self.buf[b] = rng.standard_normal((NOISE_BLOCK, 3 * self.n))
-                elif self.has_px[b]:
-                    self.buf[b, :, :n2] = rng.standard_normal((NOISE_BLOCK, n2))
-                elif self.has_z[b]:
-                    self.buf[b, :, n2:] = rng.standard_normal((NOISE_BLOCK, self.n))
-        g = self.buf[:, j]
-        # numpy's normal(0, sigma) is 0 + sigma * z: the same numbers.
-        uv_m = np.where(
-            self.has_px[:, None, None],
-            uv + (0.0 + self.px[:, None] * g[:, :n2]).reshape(uv.shape),
-            uv,
-        )
-        Z_m = np.where(self.has_z[:, None], Z + (0.0 + self.z[:, None] * g[:, n2:]), Z)
-        return uv_m, Z_m
+        if j == 0:
+            self._draw()
+        return uv + self.uv[:, j], Z + self.Z[:, j]
 
 
 class _Constants:
@@ -121,9 +125,9 @@ class _Constants:
         self.c = np.array([w.projection_constants[1] for w in worlds])
         self.hi = np.array([w.projection_constants[2] for w in worlds])
         self.goal = np.array([w.goal_uv_px for w in worlds])
-        self.c_b = np.array([[w.belief.camera.cx, w.belief.camera.cy] for w in worlds])
-        self.f_b = np.array([[w.belief.camera.fx, w.belief.camera.fy] for w in worlds])
-        self.inv_f_b = 1.0 / self.f_b
+        #: (B, 1, 2) principal points and reciprocal focal lengths of the believed cameras.
+        self.c_b = np.array([[[w.belief.camera.cx, w.belief.camera.cy]] for w in worlds])
+        self.inv_f_b = 1.0 / np.array([[[w.belief.camera.fx, w.belief.camera.fy]] for w in worlds])
         self.P_obj = np.array([w.belief.points_obj_m for w in worlds])
 
     def take(self, rows: NDArray[np.intp]) -> _Constants:
@@ -133,42 +137,68 @@ class _Constants:
 
 
 class _Recording:
-    """Preallocated time series of B runs, one row per image (grown when needed)."""
+    """The time series of B runs, kept as the loop makes them: per step, the arrays of the
+    runs active then (no copies in the loop), cut into each run's series at the end.
 
-    def __init__(self, B: int, n_points: int, dof: int | None, rows: int) -> None:
-        self.t = np.zeros(rows)
-        self.T = np.zeros((rows, B, 4, 4))
-        self.uv = np.zeros((rows, B, n_points, 2))
-        self.err = np.zeros((rows, B))
-        self.twist = np.zeros((rows, B, 6))
-        self.q = None if dof is None else np.zeros((rows, B, dof))
-        self.qd = None if dof is None else np.zeros((rows, B, dof))
+    ``images``: per image, ``(active, T, uv, err, q)``; ``motions``: per step, ``(active,
+    twist, qd)``; ``active`` is the array of the runs' indices, a new object whenever the
+    set of active runs changes.
+    """
 
-    def ensure(self, k: int) -> None:
-        if k < self.t.shape[0]:
-            return
-        for name in ("t", "T", "uv", "err", "twist", "q", "qd"):
-            a = getattr(self, name)
-            if a is not None:
-                setattr(self, name, np.concatenate([a, np.zeros_like(a)]))
+    def __init__(self, dof: int | None) -> None:
+        self.dof = dof
+        self.t: list[float] = []
+        self.images: list[tuple[Any, ...]] = []
+        self.motions: list[tuple[Any, ...]] = []
 
-    def series(self, b: int, m: int) -> Series:
-        """Run ``b``'s arrays over its ``m`` images (zero motion after the last)."""
-        twist = self.twist[:m, b].copy()
-        twist[-1] = 0.0
-        qd = None
-        if self.qd is not None:
-            qd = self.qd[:m, b].copy()
-            qd[-1] = 0.0
-        return Series(
-            t_s=self.t[:m].copy(),
-            q=None if self.q is None else self.q[:m, b].copy(),
-            qd=qd,
-            T_base_cam=self.T[:m, b].copy(),
-            features_px=self.uv[:m, b].copy(),
-            error_px=self.err[:m, b].copy(),
-            twist_cam=twist,
-        )
+    @staticmethod
+    def _by_run(steps: list[tuple[Any, ...]], B: int) -> list[Array | None]:
+        """Each field as one array (B, steps, ...) (rows of a run not active: zero), filled
+        one stretch of steps with the same active runs at a time."""
+        out: list[Array | None] = []
+        for f in range(1, len(steps[0])):
+            if steps[0][f] is None:
+                out.append(None)
+                continue
+            full = np.zeros((B, len(steps), *np.shape(steps[0][f])[1:]))
+            i = 0
+            while i < len(steps):
+                active = steps[i][0]
+                j = i + 1
+                while j < len(steps) and steps[j][0] is active:
+                    j += 1
+                full[active, i:j] = np.stack([steps[k][f] for k in range(i, j)], axis=1)
+                i = j
+            out.append(full)
+        return out
+
+    def series(self, images: Sequence[int]) -> list[Series]:
+        """Every run's arrays over its ``images[b]`` images (zero motion after the last)."""
+        B = len(images)
+        T, uv, err, q = self._by_run(self.images, B)
+        assert T is not None and uv is not None and err is not None
+        twist, qd = self._by_run(self.motions, B) if self.motions else (None, None)
+        t = np.array(self.t)
+        out = []
+        for b, m in enumerate(images):
+            tw = np.zeros((m, 6))
+            qd_b = None if self.dof is None else np.zeros((m, self.dof))
+            if twist is not None and m > 1:
+                tw[: m - 1] = twist[b, : m - 1]
+                if qd_b is not None and qd is not None:
+                    qd_b[: m - 1] = qd[b, : m - 1]
+            out.append(
+                Series(
+                    t_s=t[:m].copy(),
+                    q=None if q is None else q[b, :m].copy(),
+                    qd=qd_b,
+                    T_base_cam=T[b, :m].copy(),
+                    features_px=uv[b, :m].copy(),
+                    error_px=err[b, :m].copy(),
+                    twist_cam=tw,
+                )
+            )
+        return out
 
 
 def simulate_lockstep(
@@ -200,11 +230,7 @@ def simulate_lockstep(
     monitor = BatchStopMonitor([s.stop_rules for s in settings])
     noise = _Noise(worlds, rngs)
     arm = ex.arm
-    n_points = len(worlds[0].points_obj_m)
-    rows = int(max(s.max_time_s for s in settings) / dt) + 3
-    rec = _Recording(B, n_points, None if arm is None else arm.dof, rows)
-
-    # Per-run constants of the measurement and the observation.
+    rec = _Recording(None if arm is None else arm.dof)
     K = _Constants(worlds)
 
     T = np.array([w.T_base_cam_start for w in worlds])
@@ -221,8 +247,8 @@ def simulate_lockstep(
     updates = [0] * B
     conv: list[float | None] = [None] * B
 
-    def end(local: NDArray[np.intp], st: list[Status], msgs: list[str], k: int) -> None:
-        for i, s, msg in zip(local.tolist(), st, msgs, strict=True):
+    def end(local: list[int], st: list[Status], msgs: list[str], k: int) -> None:
+        for i, s, msg in zip(local, st, msgs, strict=True):
             b = int(active[i])
             status[b], message[b], images[b], updates[b] = s, msg, k + 1, k
             if s is Status.CONVERGED:
@@ -232,75 +258,64 @@ def simulate_lockstep(
     t = 0.0
     k = 0
     while active.size:
-        rec.ensure(k)
         uv, Z_true, visible = project_batch(K.P_base, T, K.f, K.c, K.hi)
         uv_m, Z_m = noise.add(k, uv, Z_true)
-        err = pixel_error_batch(uv, K.goal, visible)
-        cols: Any = slice(None) if active.size == B else active  # a slice: no gather
-        rec.t[k] = t
-        rec.T[k, cols] = T
-        rec.uv[k, cols] = uv_m
-        rec.err[k, cols] = err
-        if q is not None and rec.q is not None:
-            rec.q[k, cols] = q
+        all_seen = bool(visible.all())
+        err = pixel_error_batch(uv, K.goal, None if all_seen else visible)
+        rec.t.append(t)
+        rec.images.append((active, T, uv_m, err, q))
 
-        seen = visible.all(axis=1)
         codes = monitor.observe(t, err, k)
-        lost: NDArray[np.bool_] = _NO_LOSS
-        if not seen.all() or codes.any():
-            lost = np.logical_not(seen)
-            codes[lost] = 0
-            ending = np.flatnonzero(lost | (codes > 0))
-        else:
-            ending = _NONE
-        if ending.size:
-            st, msgs = [], []
-            for i in ending.tolist():
-                if lost[i]:
+        if codes is not None or not all_seen:
+            ending: list[int] = []
+            st: list[Status] = []
+            msgs: list[str] = []
+            seen = visible.all(axis=1)
+            for i in range(active.size):
+                if not seen[i]:
                     sentence = lost_point_sentence(
                         worlds[int(active[i])], visible[i], Z_true[i], uv[i], t
                     )
+                    ending.append(i)
                     st.append(Status.FEATURES_LOST)
                     msgs.append(sentence or "")
-                else:
+                elif codes is not None and codes[i]:
                     code = int(codes[i])
                     status_i = STATUS_CODES[code]
                     assert status_i is not None
+                    ending.append(i)
                     st.append(status_i)
                     msgs.append(monitor.message(i, code, t, float(err[i])))
-            end(ending, st, msgs, k)
-            keep = _without(active.size, ending)
-            if not keep.size:
-                break
-            active, T, uv_m, Z_m = active[keep], T[keep], uv_m[keep], Z_m[keep]
-            q = None if q is None else q[keep]
-            T_est = None if T_est is None else T_est[keep]
-            K, law, ex, monitor = K.take(keep), law.take(keep), ex.take(keep), monitor.take(keep)
-            noise.take(keep)
+            if ending:
+                end(ending, st, msgs, k)
+                keep = _without(active.size, ending)
+                if not keep.size:
+                    break
+                active, T, uv_m, Z_m = active[keep], T[keep], uv_m[keep], Z_m[keep]
+                q = None if q is None else q[keep]
+                T_est = None if T_est is None else T_est[keep]
+                K, law, ex = K.take(keep), law.take(keep), ex.take(keep)
+                monitor = monitor.take(keep)
+                noise.take(keep)
 
-        xy = (uv_m - K.c_b[:, None, :]) * K.inv_f_b[:, None, :]
+        xy = (uv_m - K.c_b) * K.inv_f_b
         T_cam_obj = None
+        failed: dict[int, VisionError] = {}
         if law.needs_pose:
             T_cam_obj, failed = _estimate_poses(worlds, active, uv_m, K, T_est)
             T_est = T_cam_obj
-        else:
-            failed = {}
         e, L, gain = law.task(xy, Z_m, T_cam_obj)
         mo = ex.task_step(L, e, gain, t, dt, T, q)
-        stops = [
-            (i, Status.FEATURES_LOST, f"vision failed at t = {t:.3f} s: {exc}")
-            for i, exc in failed.items()
-        ]
-        done_rows = set(failed)
-        stops += [s for s in mo.stops if s[0] not in done_rows]
-        cols = slice(None) if active.size == B else active
-        rec.twist[k, cols] = mo.twist_cam
-        if mo.qd is not None and rec.qd is not None:
-            rec.qd[k, cols] = mo.qd
+        rec.motions.append((active, mo.twist_cam, mo.qd))
         T, q = mo.T_base_cam, mo.q
-        if stops:
+        if failed or mo.stops:
+            stops = [
+                (i, Status.FEATURES_LOST, f"vision failed at t = {t:.3f} s: {exc}")
+                for i, exc in failed.items()
+            ]
+            stops += [s for s in mo.stops if s[0] not in failed]
             stops.sort()
-            idx = np.array([s[0] for s in stops], dtype=np.intp)
+            idx = [s[0] for s in stops]
             end(idx, [s[1] for s in stops], [s[2] for s in stops], k)
             keep = _without(active.size, idx)
             active, T = active[keep], T[keep]
@@ -312,8 +327,7 @@ def simulate_lockstep(
         k += 1
 
     out = []
-    for b in range(B):
-        series = rec.series(b, images[b])
+    for b, series in enumerate(rec.series(images)):
         out.append(
             run_result(
                 worlds[b],
@@ -331,12 +345,7 @@ def simulate_lockstep(
     return out
 
 
-#: No rows; no lost points.
-_NONE = np.zeros(0, dtype=np.intp)
-_NO_LOSS = np.zeros(0, dtype=bool)
-
-
-def _without(n: int, rows: NDArray[np.intp]) -> NDArray[np.intp]:
+def _without(n: int, rows: list[int]) -> NDArray[np.intp]:
     """Indices ``0..n-1`` but ``rows``."""
     keep = np.ones(n, dtype=bool)
     keep[rows] = False
@@ -359,7 +368,7 @@ def _estimate_poses(
         T = np.empty((B, 4, 4))
         redo = np.arange(B)
     else:
-        xy = (uv - K.c_b[:, None, :]) / K.f_b[:, None, :]
+        xy = (uv - K.c_b) * K.inv_f_b
         T, ok = refine_T_cam_obj_batch(xy, K.P_obj, T_prev)
         redo = np.flatnonzero(~ok)
     for i in redo.tolist():

@@ -60,25 +60,33 @@ def project_batch(
     ``(width - 1, height - 1)``. Points at or behind the camera get NaN pixels; a point is
     visible when in front and inside the image (as :func:`vservo.camera.project`).
     """
-    D = points_base_m - T_base_cam[:, None, :3, 3]
-    P_cam = D @ T_base_cam[:, :3, :3]  # R^T (p - t), row by row
+    P_cam = (points_base_m - T_base_cam[:, None, :3, 3]) @ T_base_cam[:, :3, :3]  # R^T (p - t)
     Z = P_cam[:, :, 2]
-    front = Z > 1e-9
-    if front.all():
-        uv = f[:, None, :] * P_cam[:, :, :2] / Z[:, :, None] + c[:, None, :]
+    f3, c3 = f[:, None, :], c[:, None, :]
+    front = None
+    if Z.min() > 1e-9:  # every point in front (the usual case: no selections)
+        uv = f3 * P_cam[:, :, :2] / Z[:, :, None] + c3
     else:
+        front = Z > 1e-9
         Zs = np.where(front, Z, 1.0)
-        uv = f[:, None, :] * P_cam[:, :, :2] / Zs[:, :, None] + c[:, None, :]
+        uv = f3 * P_cam[:, :, :2] / Zs[:, :, None] + c3
         uv[~front] = np.nan
-    visible = front & ((uv >= 0.0) & (uv <= hi[:, None, :])).all(axis=2)
+    # Inside the image: 0 <= uv <= hi, both coordinates (NaN: not inside).
+    visible = np.minimum(uv, hi[:, None, :] - uv).min(axis=2) >= 0.0
+    if front is not None:
+        visible &= front
     return uv, Z, visible
 
 
-def pixel_error_batch(uv_true_px: Array, goal_uv_px: Array, visible: NDArray[np.bool_]) -> Array:
-    """2-norms (B,) of the stacked noise-free pixel errors; NaN where a point is lost."""
+def pixel_error_batch(
+    uv_true_px: Array, goal_uv_px: Array, visible: NDArray[np.bool_] | None
+) -> Array:
+    """2-norms (B,) of the stacked noise-free pixel errors; NaN where a point is lost
+    (``visible`` (B, N); None: every point seen)."""
     d = (uv_true_px - goal_uv_px).reshape(uv_true_px.shape[0], -1)
     err = np.sqrt((d * d).sum(axis=1))
-    err[~visible.all(axis=1)] = np.nan
+    if visible is not None:
+        err[~visible.all(axis=1)] = np.nan
     return err
 
 

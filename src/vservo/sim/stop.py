@@ -150,6 +150,8 @@ class BatchStopMonitor:
         self.t_end_min = float(self.t_end.min()) if self.t_end.size else math.inf
         self.e0_set = bool(self.e0.size) and not bool(np.isnan(self.e0).any())
         self.div_lim = self.diverge * self.e0
+        #: True when :meth:`observe` may take its short path (see there).
+        self.quiet = False
 
     def take(self, rows: NDArray[np.intp]) -> BatchStopMonitor:
         """The monitor of a subset of the runs (indices ``rows``), with their memory."""
@@ -167,8 +169,9 @@ class BatchStopMonitor:
         error_px: Array,
         updates: NDArray[np.int64] | int,
         finished: NDArray[np.bool_] | None = None,
-    ) -> NDArray[np.int8]:
-        """Status codes (B,) at this image (:data:`STATUS_CODES`; 0: carry on).
+    ) -> NDArray[np.int8] | None:
+        """Status codes (B,) at this image (:data:`STATUS_CODES`; 0: carry on); None when
+        every run carries on.
 
         ``t_s``: time of the image (s), the same for every run; ``error_px`` (B,): the
         runs' pixel errors; ``updates``: control updates applied so far; ``finished`` (B,):
@@ -176,6 +179,11 @@ class BatchStopMonitor:
         """
         err = error_px
         tol = self.tol
+        if self.quiet and finished is None and t_s < self.t_end_min:
+            # No stretch below the tolerance under way, no no-progress rule, before the
+            # earliest max time: only a crossing or a divergence can change anything.
+            if not ((err < tol) | (err > self.div_lim)).any():
+                return None
         below = err < tol
         fb = self.first_below_s
         if not self.e0_set:
@@ -215,6 +223,7 @@ class BatchStopMonitor:
             late = (t_s >= self.t_end) & (code == 0)
             code[late & ~np.isnan(fb)] = 1
             code[late & np.isnan(fb)] = 5
+        self.quiet = self.e0_set and not self.any_np and bool(np.isnan(fb).all())
         return code
 
     def message(self, row: int, code: int, t_s: float, error_px: float, name: str = "") -> str:
@@ -286,7 +295,8 @@ class StopMonitor:
         issued all it will and the robot stands still (open-loop laws), else None.
         """
         fin = np.array([finished_by is not None])
-        code = int(self.batch.observe(t_s, np.array([error_px]), updates, fin)[0])
+        codes = self.batch.observe(t_s, np.array([error_px]), updates, fin)
+        code = 0 if codes is None else int(codes[0])
         if code:
             self.message = self.batch.message(0, code, t_s, error_px, finished_by or "")
         return _CODES[code]
