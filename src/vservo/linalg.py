@@ -128,14 +128,14 @@ def _inverse_or_nan(A: Array) -> Array:
         out: Array = _gufunc_inv(A, signature="d->d")
         return out
     try:
-        return np.linalg.inv(A)
+        return np.asarray(np.linalg.inv(A), dtype=float)
     except np.linalg.LinAlgError:
         return np.array([_inverse_row(a) for a in A])
 
 
 def _inverse_row(a: Array) -> Array:
     try:
-        return np.linalg.inv(a)
+        return np.asarray(np.linalg.inv(a), dtype=float)
     except np.linalg.LinAlgError:
         return np.full_like(a, np.nan)
 

@@ -69,11 +69,11 @@ def exp_step_batch(T: Array, xi: Array) -> Array:
 def saturate_batch(x: Array, limits: Array) -> Array:
     """Scale each row of ``x`` (B, k) so that no entry exceeds ``limits`` (k,) or (B, k) in
     magnitude, the direction kept: joint velocities, or a free camera's ``(v, omega)``."""
-    ratio = (np.abs(x) / limits).max(axis=1)
-    over = ratio > 1.0
-    if not over.any():  # nothing to scale (the usual case): x as it is
+    r = np.abs(x) / limits
+    if r.max() <= 1.0:  # nothing to scale (the usual case): x as it is
         return x
-    return np.where(over[:, None], x / np.maximum(ratio, 1.0)[:, None], x)
+    ratio = r.max(axis=1)
+    return np.where((ratio > 1.0)[:, None], x / np.maximum(ratio, 1.0)[:, None], x)
 
 
 def saturate_joint_velocity(qd: Array, qd_max: Array) -> Array:
@@ -214,7 +214,10 @@ class BatchExecutor:
             if feedforward is not None:
                 v = v + feedforward
             twist = v if self.unlimited else saturate_batch(v, self.twist_limits)
-            return self._finish(stops, t_s, exp_step_batch(T, twist * h_s), None, twist, None)
+            T_new = exp_step_batch(T, twist * h_s)
+            # A finite solution and gain give a finite twist: check only when needed.
+            checked = L is not None and not stops and feedforward is None
+            return self._finish(stops, t_s, T_new, None, twist, None, checked=checked)
         assert q is not None and self.fJ is not None
         J_cam = self.cV_f_belief @ self.fJ
         J = J_cam if L is None else L @ J_cam
@@ -230,11 +233,13 @@ class BatchExecutor:
                 )
             )
         qd = -gain[:, None] * x
+        checked = not stops  # x finite: so are qd and the twist (finite gains and models)
         if feedforward is not None:
             ff = solve_task_batch(J_cam, feedforward, max(self.damping, 1e-9), self.rcond)[0]
             qd = qd + ff
+            checked = False
         qd = saturate_batch(qd, self.arm.qd_max)
-        return self.joint_step(q, q + qd * h_s, qd, t_s, t_s + h_s, stops)
+        return self.joint_step(q, q + qd * h_s, qd, t_s, t_s + h_s, stops, checked=checked)
 
     def joint_step(
         self,
@@ -244,6 +249,8 @@ class BatchExecutor:
         t_s: float,
         when_s: float,
         stops: list[Stop] | None = None,
+        *,
+        checked: bool = False,
     ) -> BatchMotion:
         """Move the joints from ``q`` to ``q_new`` (B, n) with the (saturated) velocity ``qd``:
         the limits at ``when_s``, then the realised twist ``cV_f(true) fJ(q) qd`` and the new
@@ -252,15 +259,17 @@ class BatchExecutor:
         stops = [] if stops is None else stops
         arm = self.arm
         assert self.q_lo is not None and self.q_hi is not None
-        outside = (q_new < self.q_lo) | (q_new > self.q_hi)
-        ended = {b for b, _, _ in stops}
-        for b in np.flatnonzero(outside.any(axis=1)) if outside.any() else ():
-            if int(b) not in ended:
-                msg = joint_limit_message(arm, q_new[b], when_s)
-                assert msg is not None
-                stops.append((int(b), Status.JOINT_LIMIT, msg))
+        if (q_new < self.q_lo).any() or (q_new > self.q_hi).any():
+            outside = (q_new < self.q_lo) | (q_new > self.q_hi)
+            ended = {b for b, _, _ in stops}
+            for b in np.flatnonzero(outside.any(axis=1)):
+                if int(b) not in ended:
+                    msg = joint_limit_message(arm, q_new[b], when_s)
+                    assert msg is not None
+                    stops.append((int(b), Status.JOINT_LIMIT, msg))
+            checked = False
         twist = (self.cV_f_true @ (self.fJ @ qd[:, :, None]))[:, :, 0]
-        return self._finish(stops, t_s, None, q_new, twist, qd)
+        return self._finish(stops, t_s, None, q_new, twist, qd, checked=checked)
 
     def _finish(
         self,
@@ -270,14 +279,20 @@ class BatchExecutor:
         q: Array | None,
         twist: Array,
         qd: Array | None,
+        *,
+        checked: bool = False,
     ) -> BatchMotion:
-        ended = {b for b, _, _ in stops}
-        bad = _rows_not_finite(twist)
-        if qd is not None:
-            bad = sorted(set(bad) | set(_rows_not_finite(qd)))
-        for b in bad:
-            if int(b) not in ended:
-                stops.append((int(b), Status.DIVERGED, f"non-finite command at t = {t_s:.3f} s"))
+        """The state after the step; ``checked``: the command is known finite (no test)."""
+        if not checked:
+            ended = {b for b, _, _ in stops}
+            bad = _rows_not_finite(twist)
+            if qd is not None:
+                bad = sorted(set(bad) | set(_rows_not_finite(qd)))
+            for b in bad:
+                if int(b) not in ended:
+                    stops.append(
+                        (int(b), Status.DIVERGED, f"non-finite command at t = {t_s:.3f} s")
+                    )
         if q is not None:
             T = self.camera_pose(q)
         assert T is not None

@@ -270,7 +270,7 @@ def simulate_lockstep(
             ending: list[int] = []
             st: list[Status] = []
             msgs: list[str] = []
-            seen = visible.all(axis=1)
+            seen = np.asarray(visible.all(axis=1), dtype=bool)
             for i in range(active.size):
                 if not seen[i]:
                     sentence = lost_point_sentence(

@@ -72,7 +72,8 @@ def project_batch(
         uv = f3 * P_cam[:, :, :2] / Zs[:, :, None] + c3
         uv[~front] = np.nan
     # Inside the image: 0 <= uv <= hi, both coordinates (NaN: not inside).
-    visible = np.minimum(uv, hi[:, None, :] - uv).min(axis=2) >= 0.0
+    inside = np.minimum(uv, hi[:, None, :] - uv) >= 0.0
+    visible = inside[:, :, 0] & inside[:, :, 1]
     if front is not None:
         visible &= front
     return uv, Z, visible
