@@ -42,6 +42,7 @@ from __future__ import annotations
 import importlib
 import math
 import types
+import functools
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -224,6 +225,12 @@ def _check_type(value: Any, hint: Any) -> str | None:
     return "expected " + " or ".join(names.get(t, str(t)) for t in options)
 
 
+@functools.cache
+def _type_hints(cls: type[Any]) -> dict[str, Any]:
+    """``typing.get_type_hints(cls)``, once per options class (every controller asks)."""
+    return typing.get_type_hints(cls)
+
+
 def law_options(
     cls: type[Any], values: Mapping[str, Any], *, where: str, shared: bool = False
 ) -> Any:
@@ -234,7 +241,7 @@ def law_options(
     ``shared``: they were accepted beside), a value of the wrong type, or one the dataclass
     refuses.
     """
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     own = [f.name for f in fields(cls)]
     for key, value in values.items():
         if key not in hints:

@@ -123,9 +123,9 @@ class IBVSBatch(RowBatch):
         self.options = o
         self.needs_pose = o.depth == "estimated"
         self.gains = np.array([law.options.gain for law in laws])
-        self.xy_d = np.array([law._xy_d for law in laws])
-        self.Z_d = np.array([law._Z_d for law in laws])
-        self.L_d = np.array([law._L_desired for law in laws])
+        self.xy_d = np.array([law.context.goal.xy for law in laws])
+        self.Z_d = np.array([law.context.goal.Z_m for law in laws])
+        self.L_d = point_interaction_batch(self.xy_d, self.Z_d)
         self.P_obj = np.array([law.context.belief.points_obj_m for law in laws])
 
     def task(self, xy: Array, Z: Array, T_cam_obj: Array | None) -> tuple[Array, Array, Array]:
@@ -148,17 +148,15 @@ class IBVS(BaseController):
 
     def __init__(self, options: ServoOptions) -> None:
         super().__init__(options)
-        self._L_desired: Array | None = None
+        self._one: IBVSBatch | None = None
 
     def reset(self, context: ControlContext) -> None:
         super().reset(context)
-        g = context.goal
-        self._xy_d = g.xy
-        self._Z_d = g.Z_m
-        self._L_desired = interaction_matrix(g.xy, g.Z_m)
-        self._one = IBVSBatch([self])
+        self._one = None  # made at the first update (a run in lockstep never needs it)
 
     def update(self, obs: Observation) -> TaskCommand:
+        if self._one is None:
+            self._one = IBVSBatch([self])
         T = obs.T_cam_obj[None] if self._one.needs_pose else None
         e, L, gain = self._one.task(obs.xy[None], obs.Z_m[None], T)
         return TaskCommand(error=e[0], interaction=L[0], gain=float(gain[0]))
