@@ -92,7 +92,7 @@ def solve_task_batch(
         return np.asarray(x, dtype=float), np.full(B, math.inf)
     x_fast = r_est = fast = None
     if m >= n:
-        Jt = J.transpose(0, 2, 1)
+        Jt = np.ascontiguousarray(J.transpose(0, 2, 1))  # numpy's fast matmul path
         A = Jt @ J
         with np.errstate(invalid="ignore", divide="ignore"):  # singular rows: NaN, decided below
             Ainv = _inverse_or_nan(A)
@@ -102,7 +102,7 @@ def solve_task_batch(
             r_est = np.sqrt(rc)
         threshold = max(FAST_RCOND, (10.0 * dls_ratio) ** 2)
         # Computed for every row alike, so that a row's bits do not depend on the others.
-        x_fast = (Ainv @ (Jt @ e[:, :, None]))[:, :, 0]
+        x_fast = np.einsum("bij,bj->bi", Ainv, (Jt @ e[:, :, None])[:, :, 0])
         if rc.min() > threshold:
             return x_fast, r_est
         fast = rc > threshold
