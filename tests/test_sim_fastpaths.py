@@ -51,7 +51,10 @@ def test_solve_task_equals_pseudo_inverse(rng: np.random.Generator) -> None:
         x, ratio = solve_task(J, e, 0.0, 1e-9)
         np.testing.assert_allclose(x, np.linalg.pinv(J) @ e, atol=1e-10)
         s = np.linalg.svd(J, compute_uv=False)
-        assert ratio <= 1.0 and ratio > 0.1 * s[-1] / s[0]
+        # A lower bound of sigma_min / sigma_max: the SVD's own ratio, or the bound the fast
+        # path certified (10 DLS_RATIO) when it took the row.
+        assert ratio <= s[-1] / s[0] * (1 + 1e-12)
+        assert ratio == pytest.approx(s[-1] / s[0], rel=1e-9) or ratio == pytest.approx(1e-4)
     J = rng.normal(size=(8, 6))
     J[:, 5] = J[:, 4]  # rank 5
     x, ratio = solve_task(J, rng.normal(size=8), 0.0, 1e-9)
@@ -90,6 +93,26 @@ def test_distorted_camera_takes_the_general_path() -> None:
     m = measure_ideal(world, T, np.random.default_rng(0))
     uv, _, _ = project_points(cam, invert(T) @ world.T_base_object, world.points_obj_m)
     np.testing.assert_allclose(m.uv_px, uv, atol=1e-9)
+
+
+def test_the_fast_path_takes_only_rows_it_certifies(rng: np.random.Generator) -> None:
+    """Rows well above 10 DLS_RATIO take the normal equations (r returned: the certified
+    bound); rows near or below it go to the SVD (r measured), in the same batch."""
+    from vservo.linalg import DLS_RATIO, solve_task_batch
+
+    # sigma = (5, 3, 1, 0.5, 5 r): trace(J^T J) = 35.25 + 25 r^2, lambda_min = 25 r^2, so the
+    # certificate lambda_min > 1e-8 trace holds for r above 1.19e-4 only.
+    ratios = [0.3, 1e-3, 3e-4, 0.9e-4, 3e-5, 1e-7]
+    tasks = [_task_with_ratio(rng, r) for r in ratios]
+    J = np.array([t[0] for t in tasks])
+    e = np.array([t[1] for t in tasks])
+    x, r = solve_task_batch(J, e, 0.0, 1e-9)
+    for k in range(3):  # certified: the normal equations, r = the bound
+        assert r[k] == pytest.approx(10 * DLS_RATIO)
+        np.testing.assert_allclose(x[k], np.linalg.pinv(J[k]) @ e[k], rtol=1e-7, atol=1e-12)
+    for k in range(3, 6):  # the SVD: r measured (and x damped below DLS_RATIO)
+        assert r[k] == pytest.approx(ratios[k], rel=1e-6)
+    np.testing.assert_allclose(x[3], np.linalg.pinv(J[3]) @ e[3], rtol=1e-6)
 
 
 def _task_with_ratio(

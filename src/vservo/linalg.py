@@ -16,15 +16,17 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-try:  # the inversion gufunc of numpy.linalg (private, present in numpy 1.x and 2.x)
+try:  # the gufuncs behind numpy.linalg (private; present in numpy 1.x and 2.x)
     from numpy.linalg import _umath_linalg
 
-    _gufunc_inv: Any = _umath_linalg.inv
+    _gufunc_cholesky: Any = _umath_linalg.cholesky_lo
+    _gufunc_solve1: Any = _umath_linalg.solve1
 except (ImportError, AttributeError):  # pragma: no cover - another numpy
-    _gufunc_inv = None
+    _gufunc_cholesky = _gufunc_solve1 = None
 
-#: Reciprocal condition number estimate of ``J^T J`` above which :func:`solve_task_batch`
-#: takes the fast normal-equations path; below it the SVD decides (and measures the rank).
+#: Smallest ``lambda_min / lambda_max`` of ``J^T J`` (``r^2``) that :func:`solve_task_batch`'s
+#: fast normal-equations path accepts (with ``(10 dls_ratio)^2`` if larger); below it the
+#: SVD decides (and measures the rank).
 FAST_RCOND = 1e-10
 
 
@@ -73,12 +75,13 @@ def solve_task_batch(
     ``x_b`` is NaN when ``r_b < rcond`` without constant damping: the task has lost rank and
     the caller reports ``singular``.
 
-    For a tall, well-conditioned J (the usual case: 8 x 6 for four points) the normal
-    equations are solved with the inverse of ``A = J^T J``, which also gives the bound
-    ``rc = 1 / (trace(A) trace(A^-1)) <= r^2`` (``r^2 / n^2 <= rc``): rows with ``rc`` above
-    ``(10 dls_ratio)^2`` (and :data:`FAST_RCOND`) are surely full rank and outside the damped
-    region, and get the same ``J^+ e`` at a fraction of the cost of the SVD, which decides
-    (and measures the rank) for the other rows. Each row's numbers depend on that row alone
+    For a tall J (the usual case: 8 x 6 for four points) whose ``A = J^T J`` is certified
+    well conditioned, ``r^2 > bound = max(FAST_RCOND, (10 dls_ratio)^2)``, by the Cholesky
+    factor of ``A - bound trace(A) I`` (it exists only if ``lambda_min(A) > bound trace(A) >=
+    bound lambda_max(A)``), the normal equations ``A x = J^T e`` give the same ``J^+ e`` at a
+    fraction of the cost of the SVD; those rows return ``r = sqrt(bound)``, the bound
+    certified (``r`` is below the true ratio). The SVD decides, and measures ``r``, for the
+    other rows. Each row's numbers depend on that row alone
     (not on the batch).
     """
     B, m, n = J.shape
@@ -94,18 +97,19 @@ def solve_task_batch(
     if m >= n:
         Jt = np.ascontiguousarray(J.transpose(0, 2, 1))  # numpy's fast matmul path
         A = Jt @ J
-        with np.errstate(invalid="ignore", divide="ignore"):  # singular rows: NaN, decided below
-            Ainv = _inverse_or_nan(A)
-            # trace(A) >= lambda_max and trace(A^-1) >= 1 / lambda_min (A symmetric positive
-            # definite), so rc <= (sigma_min / sigma_max)^2 = r^2: a safe bound.
-            rc = 1.0 / np.einsum("bii,bjj->b", A, Ainv)
-            r_est = np.sqrt(rc)
-        threshold = max(FAST_RCOND, (10.0 * dls_ratio) ** 2)
-        # Computed for every row alike, so that a row's bits do not depend on the others.
-        x_fast = np.einsum("bij,bj->bi", Ainv, (Jt @ e[:, :, None])[:, :, 0])
-        if rc.min() > threshold:
+        bound = max(FAST_RCOND, (10.0 * dls_ratio) ** 2)  # on r^2 = lambda_min / lambda_max
+        # A - bound trace(A) I positive definite (its Cholesky factor exists) proves
+        # lambda_min > bound trace(A) >= bound lambda_max: r^2 > bound, full rank, outside
+        # the damped region. Computed for every row alike, so that a row's bits do not
+        # depend on the others.
+        shift = bound * np.einsum("bii->b", A)
+        with np.errstate(invalid="ignore"):  # rows not certified: NaN, decided below
+            certified = np.isfinite(_cholesky_or_nan(A - shift[:, None, None] * np.eye(n)))
+            x_fast = _solve_or_nan(A, (Jt @ e[:, :, None])[:, :, 0])
+        r_est = np.full(B, math.sqrt(bound))
+        fast = certified[:, -1, -1]
+        if fast.all():
             return x_fast, r_est
-        fast = rc > threshold
     x = np.empty((B, n))
     ratio = np.empty(B)
     todo = np.ones(B, dtype=bool)
@@ -117,27 +121,34 @@ def solve_task_batch(
     return x, ratio
 
 
-def _inverse_or_nan(A: Array) -> Array:
-    """Inverses (B, n, n) of the matrices ``A``; NaN rows where one is singular.
+def _cholesky_or_nan(A: Array) -> Array:
+    """Lower Cholesky factors (B, n, n) of the matrices ``A``; NaN where one is not positive
+    definite.
 
-    numpy's own inversion kernel (the gufunc behind :func:`numpy.linalg.inv`) without the
-    wrapper's per-call checks, which cost twice the inversion of a 6 x 6 matrix; where numpy
-    does not expose it, :func:`numpy.linalg.inv` row by row.
+    numpy's own kernels (the gufuncs behind :func:`numpy.linalg.cholesky` and
+    :func:`numpy.linalg.solve`, here and in :func:`_solve_or_nan`) without the wrappers'
+    per-call checks, which cost more than the work on a 6 x 6 matrix; where numpy does not
+    expose them, the public functions row by row.
     """
-    if _gufunc_inv is not None:  # a singular row: NaN (and numpy's "invalid" flag)
-        out: Array = _gufunc_inv(A, signature="d->d")
+    if _gufunc_cholesky is not None:
+        out: Array = _gufunc_cholesky(A, signature="d->d")
         return out
-    try:
-        return np.asarray(np.linalg.inv(A), dtype=float)
-    except np.linalg.LinAlgError:
-        return np.array([_inverse_row(a) for a in A])
+    return np.array([_or_nan(np.linalg.cholesky, a) for a in A])
 
 
-def _inverse_row(a: Array) -> Array:
+def _solve_or_nan(A: Array, b: Array) -> Array:
+    """Solutions (B, n) of ``A_k x_k = b_k``; NaN where ``A_k`` is singular."""
+    if _gufunc_solve1 is not None:
+        out: Array = _gufunc_solve1(A, b, signature="dd->d")
+        return out
+    return np.array([_or_nan(np.linalg.solve, a, v) for a, v in zip(A, b, strict=True)])
+
+
+def _or_nan(f: Any, a: Array, *more: Array) -> Array:
     try:
-        return np.asarray(np.linalg.inv(a), dtype=float)
+        return np.asarray(f(a, *more), dtype=float)
     except np.linalg.LinAlgError:
-        return np.full_like(a, np.nan)
+        return np.full(np.shape(more[0]) if more else np.shape(a), np.nan)
 
 
 def _solve_svd(

@@ -39,10 +39,10 @@ dataclass), so the pieces would import each other if split.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 import types
-import functools
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -226,7 +226,7 @@ def _check_type(value: Any, hint: Any) -> str | None:
 
 
 @functools.cache
-def _type_hints(cls: type[Any]) -> dict[str, Any]:
+def _type_hints(cls: Any) -> dict[str, Any]:
     """``typing.get_type_hints(cls)``, once per options class (every controller asks)."""
     return typing.get_type_hints(cls)
 
