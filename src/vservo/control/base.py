@@ -39,7 +39,6 @@ dataclass), so the pieces would import each other if split.
 
 from __future__ import annotations
 
-import functools
 import importlib
 import math
 import types
@@ -225,10 +224,15 @@ def _check_type(value: Any, hint: Any) -> str | None:
     return "expected " + " or ".join(names.get(t, str(t)) for t in options)
 
 
-@functools.cache
-def _type_hints(cls: Any) -> dict[str, Any]:
+_TYPE_HINTS: dict[type[Any], dict[str, Any]] = {}
+
+
+def _type_hints(cls: type[Any]) -> dict[str, Any]:
     """``typing.get_type_hints(cls)``, once per options class (every controller asks)."""
-    return typing.get_type_hints(cls)
+    hints = _TYPE_HINTS.get(cls)
+    if hints is None:
+        hints = _TYPE_HINTS[cls] = typing.get_type_hints(cls)
+    return hints
 
 
 def law_options(
