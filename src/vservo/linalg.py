@@ -9,14 +9,24 @@ the fast scheme's Gauss-Newton steps (:mod:`vservo.control.fast`) and Cartesian 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-#: Reciprocal condition number estimate of ``J^T J`` above which :func:`solve_task_batch`
-#: takes the fast normal-equations path; below it the SVD decides (and measures the rank).
+try:  # the gufuncs behind numpy.linalg (private; present in numpy 1.x and 2.x)
+    from numpy.linalg import _umath_linalg
+
+    _gufunc_cholesky: Any = _umath_linalg.cholesky_lo
+    _gufunc_solve1: Any = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - another numpy
+    _gufunc_cholesky = _gufunc_solve1 = None
+
+#: Smallest ``lambda_min / lambda_max`` of ``J^T J`` (``r^2``) that :func:`solve_task_batch`'s
+#: fast normal-equations path accepts (with ``(10 dls_ratio)^2`` if larger); below it the
+#: SVD decides (and measures the rank).
 FAST_RCOND = 1e-10
 
 
@@ -65,12 +75,14 @@ def solve_task_batch(
     ``x_b`` is NaN when ``r_b < rcond`` without constant damping: the task has lost rank and
     the caller reports ``singular``.
 
-    For a tall, well-conditioned J (the usual case: 8 x 6 for four points) the normal
-    equations are solved with the inverse of ``A = J^T J``, which also gives the condition
-    estimate ``rc = 1 / (trace(A) ||A^-1||_1)`` (the trace bounds ``||A||_2`` from above, so
-    ``sqrt(rc)`` is below ``r`` by at most ``n^(3/4)``): the same ``J^+ e`` for full column rank
-    at a fraction of the cost of the SVD, which decides (and measures the rank) for the
-    other rows. Each row's numbers depend on that row alone (not on the batch).
+    For a tall J (the usual case: 8 x 6 for four points) whose ``A = J^T J`` is certified
+    well conditioned, ``r^2 > bound = max(FAST_RCOND, (10 dls_ratio)^2)``, by the Cholesky
+    factor of ``A - bound trace(A) I`` (it exists only if ``lambda_min(A) > bound trace(A) >=
+    bound lambda_max(A)``), the normal equations ``A x = J^T e`` give the same ``J^+ e`` at a
+    fraction of the cost of the SVD; those rows return ``r = sqrt(bound)``, the bound
+    certified (``r`` is below the true ratio). The SVD decides, and measures ``r``, for the
+    other rows. Each row's numbers depend on that row alone
+    (not on the batch).
     """
     B, m, n = J.shape
     if damping > 0.0:
@@ -83,21 +95,21 @@ def solve_task_batch(
         return np.asarray(x, dtype=float), np.full(B, math.inf)
     x_fast = r_est = fast = None
     if m >= n:
-        Jt = J.transpose(0, 2, 1)
+        Jt = np.ascontiguousarray(J.transpose(0, 2, 1))  # numpy's fast matmul path
         A = Jt @ J
-        try:
-            Ainv = np.linalg.inv(A)
-        except np.linalg.LinAlgError:  # an exactly singular row: the SVD decides for all
-            Ainv = None
-        if Ainv is not None:
-            inv_norm1 = np.abs(Ainv).sum(axis=1).max(axis=1)
-            rc = 1.0 / (np.trace(A, axis1=1, axis2=2) * inv_norm1)
-            r_est = np.sqrt(rc)
-            fast = (rc > FAST_RCOND) & (r_est > 10.0 * dls_ratio)
-            # Computed for every row alike, so that a row's bits do not depend on the others.
-            x_fast = (Ainv @ (Jt @ e[:, :, None]))[:, :, 0]
-            if fast.all():
-                return x_fast, r_est
+        bound = max(FAST_RCOND, (10.0 * dls_ratio) ** 2)  # on r^2 = lambda_min / lambda_max
+        # A - bound trace(A) I positive definite (its Cholesky factor exists) proves
+        # lambda_min > bound trace(A) >= bound lambda_max: r^2 > bound, full rank, outside
+        # the damped region. Computed for every row alike, so that a row's bits do not
+        # depend on the others.
+        shift = bound * np.einsum("bii->b", A)
+        with np.errstate(invalid="ignore"):  # rows not certified: NaN, decided below
+            certified = np.isfinite(_cholesky_or_nan(A - shift[:, None, None] * np.eye(n)))
+            x_fast = _solve_or_nan(A, (Jt @ e[:, :, None])[:, :, 0])
+        r_est = np.full(B, math.sqrt(bound))
+        fast = certified[:, -1, -1]
+        if fast.all():
+            return x_fast, r_est
     x = np.empty((B, n))
     ratio = np.empty(B)
     todo = np.ones(B, dtype=bool)
@@ -107,6 +119,36 @@ def solve_task_batch(
         todo = ~fast
     x[todo], ratio[todo] = _solve_svd(J[todo], e[todo], rcond, dls_ratio, dls_max)
     return x, ratio
+
+
+def _cholesky_or_nan(A: Array) -> Array:
+    """Lower Cholesky factors (B, n, n) of the matrices ``A``; NaN where one is not positive
+    definite.
+
+    numpy's own kernels (the gufuncs behind :func:`numpy.linalg.cholesky` and
+    :func:`numpy.linalg.solve`, here and in :func:`_solve_or_nan`) without the wrappers'
+    per-call checks, which cost more than the work on a 6 x 6 matrix; where numpy does not
+    expose them, the public functions row by row.
+    """
+    if _gufunc_cholesky is not None:
+        out: Array = _gufunc_cholesky(A, signature="d->d")
+        return out
+    return np.array([_or_nan(np.linalg.cholesky, a) for a in A])
+
+
+def _solve_or_nan(A: Array, b: Array) -> Array:
+    """Solutions (B, n) of ``A_k x_k = b_k``; NaN where ``A_k`` is singular."""
+    if _gufunc_solve1 is not None:
+        out: Array = _gufunc_solve1(A, b, signature="dd->d")
+        return out
+    return np.array([_or_nan(np.linalg.solve, a, v) for a, v in zip(A, b, strict=True)])
+
+
+def _or_nan(f: Any, a: Array, *more: Array) -> Array:
+    try:
+        return np.asarray(f(a, *more), dtype=float)
+    except np.linalg.LinAlgError:
+        return np.full(np.shape(more[0]) if more else np.shape(a), np.nan)
 
 
 def _solve_svd(
