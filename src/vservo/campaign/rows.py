@@ -136,7 +136,7 @@ def make_row(
         "intrinsics_scale": err.intrinsics_scale,
         "principal_point_offset_px": err.principal_point_offset_px.tolist(),
         "hand_eye_translation_error_m": err.T_flange_cam_error[:3, 3].tolist(),
-        # hand_eye_rotation_vector_rad(draw), from the run's own T_flange_cam_error
+        # theta-u of the drawn hand-eye rotation (the run's T_flange_cam_error)
         "hand_eye_rotation_error_rad": R_to_thetau(err.T_flange_cam_error[:3, :3]).tolist(),
         "object_depth_error_m": err.object_depth_error_m,
         "pixel_noise_px": err.pixel_noise_px
