@@ -76,35 +76,34 @@ class _Noise:
     def __init__(self, worlds: Sequence[World], rngs: Sequence[np.random.Generator]) -> None:
         self.n = n = len(worlds[0].points_obj_m)
         self.rngs = list(rngs)
-        self.px = [w.pixel_noise_px for w in worlds]
-        self.z = [w.depth_noise_m for w in worlds]
-        self.any = any(v > 0 for v in self.px + self.z)
-        #: (B, NOISE_BLOCK, N, 2) pixel and (B, NOISE_BLOCK, N) depth noise (zero when off).
-        self.uv = np.zeros((len(worlds), NOISE_BLOCK, n, 2))
-        self.Z = np.zeros((len(worlds), NOISE_BLOCK, n))
+        self.px = np.array([w.pixel_noise_px for w in worlds])
+        self.z = np.array([w.depth_noise_m for w in worlds])
+        self.any = bool((self.px > 0).any() or (self.z > 0).any())
+        #: (B, NOISE_BLOCK, 3 N) standard normal draws: N x 2 pixel ones, then N depth ones.
+        self.g = np.zeros((len(worlds), NOISE_BLOCK, 3 * n))
+        self.uv: Array = self.g
+        self.Z: Array = self.g
 
     def take(self, rows: NDArray[np.intp]) -> None:
-        keep = rows.tolist()
-        self.rngs = [self.rngs[i] for i in keep]
-        self.px = [self.px[i] for i in keep]
-        self.z = [self.z[i] for i in keep]
-        self.uv, self.Z = self.uv[rows], self.Z[rows]
+        self.rngs = [self.rngs[i] for i in rows.tolist()]
+        for name in ("px", "z", "g", "uv", "Z"):
+            setattr(self, name, getattr(self, name)[rows])
 
     def _draw(self) -> None:
-        """The next NOISE_BLOCK images of every run: one draw per run, as image by image."""
+        """The next NOISE_BLOCK images of every run: one draw per run, as image by image
+        (a run without depth noise draws the pixels' only, as :func:`measure_ideal`)."""
         n, n2 = self.n, 2 * self.n
-        for b, rng in enumerate(self.rngs):
-            px, z = self.px[b], self.z[b]
+        g = self.g
+        for b, (rng, px, z) in enumerate(zip(self.rngs, self.px.tolist(), self.z.tolist())):
             if px > 0 and z > 0:
-                g = rng.standard_normal((NOISE_BLOCK, 3 * n))
-                self.uv[b] = (0.0 + px * g[:, :n2]).reshape(NOISE_BLOCK, n, 2)
-                self.Z[b] = 0.0 + z * g[:, n2:]
+                g[b] = rng.standard_normal((NOISE_BLOCK, 3 * n))
             elif px > 0:
-                self.uv[b] = (0.0 + px * rng.standard_normal((NOISE_BLOCK, n2))).reshape(
-                    NOISE_BLOCK, n, 2
-                )
+                g[b, :, :n2] = rng.standard_normal((NOISE_BLOCK, n2))
             elif z > 0:
-                self.Z[b] = 0.0 + z * rng.standard_normal((NOISE_BLOCK, n))
+                g[b, :, n2:] = rng.standard_normal((NOISE_BLOCK, n))
+        B = g.shape[0]
+        self.uv = (0.0 + self.px[:, None, None] * g[:, :, :n2]).reshape(B, NOISE_BLOCK, n, 2)
+        self.Z = 0.0 + self.z[:, None, None] * g[:, :, n2:]
 
     def add(self, k: int, uv: Array, Z: Array) -> tuple[Array, Array]:
         """Measured pixels and depths of image ``k``: ``uv + noise``, ``Z + noise``."""
@@ -145,11 +144,44 @@ class _Recording:
     set of active runs changes.
     """
 
-    def __init__(self, dof: int | None) -> None:
+    def __init__(self, dof: int | None, keep: str = "all") -> None:
+        if keep not in ("all", "last"):
+            raise ValueError(f"series must be 'all' or 'last', got {keep!r}")
         self.dof = dof
+        self.keep_all = keep == "all"
         self.t: list[float] = []
         self.images: list[tuple[Any, ...]] = []
         self.motions: list[tuple[Any, ...]] = []
+        self._image: tuple[Any, ...] = ()
+        self._last: dict[int, tuple[Any, ...]] = {}
+
+    def image(self, t: float, active: Any, T: Array, uv: Array, err: Array, q: Any) -> None:
+        """The sample of every active run at time ``t``."""
+        if self.keep_all:
+            self.t.append(t)
+            self.images.append((active, T, uv, err, q))
+        else:
+            self._image = (t, active, T, uv, err, q)
+
+    def motion(self, active: Any, twist: Array, qd: Any) -> None:
+        """The motion every active run applied after the last image."""
+        if self.keep_all:
+            self.motions.append((active, twist, qd))
+
+    def ended(self, runs: list[int]) -> None:
+        """Runs ``runs`` (indices in the batch) ended at the last image: keep their sample
+        (``keep = "last"``)."""
+        if self.keep_all:
+            return
+        t, active, T, uv, err, q = self._image
+        for b, p in zip(runs, np.searchsorted(active, runs).tolist(), strict=True):
+            self._last[b] = (
+                t,
+                T[p].copy(),
+                uv[p].copy(),
+                float(err[p]),
+                None if q is None else q[p].copy(),
+            )
 
     @staticmethod
     def _by_run(steps: list[tuple[Any, ...]], B: int) -> list[Array | None]:
@@ -173,8 +205,11 @@ class _Recording:
         return out
 
     def series(self, images: Sequence[int]) -> list[Series]:
-        """Every run's arrays over its ``images[b]`` images (zero motion after the last)."""
+        """Every run's arrays over its ``images[b]`` images (zero motion after the last);
+        with ``keep = "last"``, over its last image only."""
         B = len(images)
+        if not self.keep_all:
+            return [self._last_series(b) for b in range(B)]
         T, uv, err, q = self._by_run(self.images, B)
         assert T is not None and uv is not None and err is not None
         twist, qd = self._by_run(self.motions, B) if self.motions else (None, None)
@@ -200,6 +235,18 @@ class _Recording:
             )
         return out
 
+    def _last_series(self, b: int) -> Series:
+        t, T, uv, err, q = self._last[b]
+        return Series(
+            t_s=np.array([t]),
+            q=None if q is None else q[None],
+            qd=None if self.dof is None else np.zeros((1, self.dof)),
+            T_base_cam=T[None],
+            features_px=uv[None],
+            error_px=np.array([err]),
+            twist_cam=np.zeros((1, 6)),
+        )
+
 
 def simulate_lockstep(
     worlds: Sequence[World],
@@ -209,8 +256,12 @@ def simulate_lockstep(
     rngs: Sequence[np.random.Generator],
     controller_names: Sequence[str],
     options: Sequence[Mapping[str, Any]],
+    series: str = "all",
 ) -> list[RunResult]:
     """Run ``controllers[b]`` on ``worlds[b]`` for every b, in lockstep (module docstring).
+
+    ``series = "last"``: the results' time series hold the last image only (status, steps,
+    times, messages and final errors as with ``"all"``): what a campaign keeps of a run.
 
     All runs share the law (one class, options equal but for the constant gain), the
     robot model, the number of points, the control period, ``damping`` and
@@ -230,7 +281,7 @@ def simulate_lockstep(
     monitor = BatchStopMonitor([s.stop_rules for s in settings])
     noise = _Noise(worlds, rngs)
     arm = ex.arm
-    rec = _Recording(None if arm is None else arm.dof)
+    rec = _Recording(None if arm is None else arm.dof, series)
     K = _Constants(worlds)
 
     T = np.array([w.T_base_cam_start for w in worlds])
@@ -248,6 +299,7 @@ def simulate_lockstep(
     conv: list[float | None] = [None] * B
 
     def end(local: list[int], st: list[Status], msgs: list[str], k: int) -> None:
+        rec.ended([int(active[i]) for i in local])
         for i, s, msg in zip(local, st, msgs, strict=True):
             b = int(active[i])
             status[b], message[b], images[b], updates[b] = s, msg, k + 1, k
@@ -262,8 +314,7 @@ def simulate_lockstep(
         uv_m, Z_m = noise.add(k, uv, Z_true)
         all_seen = bool(visible.all())
         err = pixel_error_batch(uv, K.goal, None if all_seen else visible)
-        rec.t.append(t)
-        rec.images.append((active, T, uv_m, err, q))
+        rec.image(t, active, T, uv_m, err, q)
 
         codes = monitor.observe(t, err, k)
         if codes is not None or not all_seen:
@@ -306,7 +357,7 @@ def simulate_lockstep(
             T_est = T_cam_obj
         e, L, gain = law.task(xy, Z_m, T_cam_obj)
         mo = ex.task_step(L, e, gain, t, dt, T, q)
-        rec.motions.append((active, mo.twist_cam, mo.qd))
+        rec.motion(active, mo.twist_cam, mo.qd)
         T, q = mo.T_base_cam, mo.q
         if failed or mo.stops:
             stops = [
