@@ -94,7 +94,8 @@ class _Noise:
         (a run without depth noise draws the pixels' only, as :func:`measure_ideal`)."""
         n, n2 = self.n, 2 * self.n
         g = self.g
-        for b, (rng, px, z) in enumerate(zip(self.rngs, self.px.tolist(), self.z.tolist())):
+        rows = zip(self.rngs, self.px.tolist(), self.z.tolist(), strict=True)
+        for b, (rng, px, z) in enumerate(rows):
             if px > 0 and z > 0:
                 g[b] = rng.standard_normal((NOISE_BLOCK, 3 * n))
             elif px > 0:
@@ -378,7 +379,7 @@ def simulate_lockstep(
         k += 1
 
     out = []
-    for b, series in enumerate(rec.series(images)):
+    for b, run_series in enumerate(rec.series(images)):
         out.append(
             run_result(
                 worlds[b],
@@ -388,7 +389,7 @@ def simulate_lockstep(
                 conv[b],
                 updates[b],
                 settings[b],
-                series,
+                run_series,
                 options[b],
                 controllers[b],
             )
