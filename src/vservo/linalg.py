@@ -104,9 +104,9 @@ def solve_task_batch(
         # depend on the others.
         shift = bound * np.einsum("bii->b", A)
         with np.errstate(invalid="ignore"):  # rows not certified: NaN, decided below
-            certified = np.isfinite(_cholesky_or_nan(A - shift[:, None, None] * np.eye(n)))
+            certified = np.isfinite(_cholesky_or_nan(A - shift[:, None, None] * _eye(n)))
             x_fast = _solve_or_nan(A, (Jt @ e[:, :, None])[:, :, 0])
-        r_est = np.full(B, math.sqrt(bound))
+        r_est = np.broadcast_to(math.sqrt(bound), (B,))
         fast = certified[:, -1, -1]
         if fast.all():
             return x_fast, r_est
@@ -119,6 +119,18 @@ def solve_task_batch(
         todo = ~fast
     x[todo], ratio[todo] = _solve_svd(J[todo], e[todo], rcond, dls_ratio, dls_max)
     return x, ratio
+
+
+_EYES: dict[int, Array] = {}
+
+
+def _eye(n: int) -> Array:
+    """The n x n identity, made once."""
+    eye = _EYES.get(n)
+    if eye is None:
+        eye = _EYES[n] = np.eye(n)
+        eye.setflags(write=False)
+    return eye
 
 
 def _cholesky_or_nan(A: Array) -> Array:
