@@ -108,6 +108,7 @@ def _loop_only_s(scenarios: list) -> float:  # type: ignore[type-arg]
         rngs=[np.random.default_rng(w.seed) for w in worlds],
         controller_names=["ibvs"] * len(worlds),
         options=[o.as_dict() for o in opts],
+        series="last",  # as a campaign's batches
     )
     return time.perf_counter() - t0
 

@@ -152,3 +152,33 @@ def test_pose_refinement_rows_do_not_depend_on_a_singular_row() -> None:
         np.testing.assert_array_equal(together[b], _least_squares(L[b : b + 1], r[b : b + 1])[0])
     for b in (0, 2):  # and they are the least-squares solutions
         np.testing.assert_allclose(together[b], np.linalg.lstsq(L[b], r[b])[0], rtol=1e-9)
+
+
+@pytest.mark.parametrize("controller", ["ibvs", "hvs", "nmt"])
+def test_last_sample_series_is_the_end_of_the_whole_series(
+    controller: str, arm_runs: list[Scenario]
+) -> None:
+    """series="last" (a campaign's batches): each result is the whole run's, its series
+    cut to the last sample, in lockstep (ibvs, hvs) and run by run (nmt)."""
+    whole = simulate_batch(arm_runs, controller)
+    last = simulate_batch(arm_runs, controller, series="last")
+
+    def extra(r: RunResult) -> dict[str, object]:  # but the wall-clock planning time
+        return {k: v for k, v in r.extra.items() if k != "planning_time_s"}
+
+    for a, b in zip(whole, last, strict=True):
+        assert (b.status, b.message, b.steps, b.convergence_time_s, extra(b)) == (
+            a.status,
+            a.message,
+            a.steps,
+            a.convergence_time_s,
+            extra(a),
+        )
+        for name in ("t_s", "q", "qd", "T_base_cam", "features_px", "error_px", "twist_cam"):
+            x, y = getattr(a, name), getattr(b, name)
+            if x is None:
+                assert y is None, name
+            else:
+                np.testing.assert_array_equal(y, x[-1:], err_msg=name)
+    with pytest.raises(InputError, match="series"):
+        simulate_batch(arm_runs[:1], controller, series="first")

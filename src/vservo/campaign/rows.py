@@ -80,9 +80,10 @@ def simulate_runs(scenarios: Sequence[Scenario], controller: str) -> list[RunRes
     """Simulate one controller on each scenario: the one place a campaign calls the loop.
 
     One batch of :func:`vservo.sim.simulate_batch`; each element equals
-    ``simulate_scenario(scenario, controller)`` (what ``vservo simulate`` runs).
+    ``simulate_scenario(scenario, controller)`` (what ``vservo simulate`` runs) but for its
+    time series, the last sample only (``series="last"``: all a row needs).
     """
-    return simulate_batch(scenarios, controller)
+    return simulate_batch(scenarios, controller, series="last")
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,9 @@ scenario alone::
                       rng=None if seeds is None else np.random.default_rng(seeds[i]))
 
 (status, steps, convergence time, final errors and every time series, bit for bit: a run's
-numbers never depend on the other runs of the batch, their number or their order).
+numbers never depend on the other runs of the batch, their number or their order). With
+``series="last"`` (a campaign's call) each result's time series is the last sample of that
+run's series.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from vservo.robots import SerialArm
 from vservo.scenario import Scenario
 from vservo.sim.lockstep import simulate_lockstep, supports_lockstep
 from vservo.sim.measure import get_measure
+from vservo.sim.record import last_sample
 from vservo.sim.result import RunResult
 from vservo.sim.run import (
     RunSettings,
@@ -37,6 +40,8 @@ from vservo.sim.world import World, build_worlds
 
 #: Most runs stepped together (a larger group is cut in pieces of this size).
 MAX_LOCKSTEP = 256
+#: What a result keeps of its time series: all of it, or the last sample.
+SERIES: tuple[str, ...] = ("all", "last")
 
 
 def simulate_batch(
@@ -45,6 +50,7 @@ def simulate_batch(
     *,
     options: Mapping[str, Any] | None = None,
     seeds: Sequence[int] | None = None,
+    series: str = "all",
 ) -> list[RunResult]:
     """Run ``controller`` on every scenario; results in the order of ``scenarios``.
 
@@ -67,9 +73,15 @@ def simulate_batch(
     seeds:
         One noise seed per scenario, used as if it were the scenario's ``seed`` (the run's
         generator is ``numpy.random.default_rng(seeds[i])``); None: the scenarios' seeds.
+    series:
+        ``"all"``: every result holds its whole time series; ``"last"``: its last sample only
+        (status, steps, times, messages, final errors and extras as with ``"all"``; what a
+        campaign keeps of a run: the lockstep loop then records nothing else).
     """
     if seeds is not None and len(seeds) != len(scenarios):
         raise InputError(f"seeds: {len(seeds)} given for {len(scenarios)} scenarios")
+    if series not in SERIES:
+        raise InputError(f"series: {series!r}: must be one of {', '.join(SERIES)}")
     out: list[RunResult | None] = [None] * len(scenarios)
     groups: dict[tuple[Any, ...], list[tuple[int, _Run]]] = {}
     all_opts = [scenario_options(sc, options) for sc in scenarios]
@@ -83,7 +95,7 @@ def simulate_batch(
         if supports_lockstep(world, ctrl, measure):
             groups.setdefault(_group_key(run), []).append((i, run))
         else:
-            out[i] = simulate(
+            result = simulate(
                 world,
                 ctrl,
                 settings,
@@ -92,6 +104,7 @@ def simulate_batch(
                 controller_name=controller,
                 options=run.options,
             )
+            out[i] = last_sample(result) if series == "last" else result
     for members in groups.values():
         for lo in range(0, len(members), MAX_LOCKSTEP):
             part = members[lo : lo + MAX_LOCKSTEP]
@@ -102,6 +115,7 @@ def simulate_batch(
                 rngs=[r.rng for _, r in part],
                 controller_names=[controller] * len(part),
                 options=[r.options for _, r in part],
+                series=series,
             )
             for (i, _), res in zip(part, results, strict=True):
                 out[i] = res

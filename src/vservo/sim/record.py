@@ -10,6 +10,7 @@ sample) and returns the arrays :class:`~vservo.sim.result.RunResult` holds.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -84,6 +85,25 @@ class Recorder:
             error_px=np.array(self.error_px),
             twist_cam=np.array(self._twist),
         )
+
+
+def last_sample(result: RunResult) -> RunResult:
+    """``result`` with its time series cut to the last sample (everything else kept)."""
+    r = result
+
+    def last(a: Array | None) -> Array | None:
+        return None if a is None else a[-1:].copy()
+
+    return replace(
+        r,
+        t_s=r.t_s[-1:].copy(),
+        q=last(r.q),
+        qd=last(r.qd),
+        T_base_cam=r.T_base_cam[-1:].copy(),
+        features_px=r.features_px[-1:].copy(),
+        error_px=r.error_px[-1:].copy(),
+        twist_cam=r.twist_cam[-1:].copy(),
+    )
 
 
 def run_result(
