@@ -43,6 +43,12 @@ def test_fk_and_jacobians_match_roboticstoolbox(name, rng):
         np.testing.assert_allclose(arm.fk(q), ref.fkine(q).A, atol=1e-12)
         np.testing.assert_allclose(arm.jacobian(q, "base"), ref.jacob0(q), atol=1e-12)
         np.testing.assert_allclose(arm.jacobian(q, "flange"), ref.jacobe(q), atol=1e-12)
+    # The simulator's batched path (one backward pass for pose and flange Jacobian).
+    Q = rng.uniform(arm.q_min, arm.q_max, size=(25, arm.dof))
+    Tb, Jb = arm.fk_jacobian_batch(Q)
+    for b in range(len(Q)):
+        np.testing.assert_allclose(Tb[b], ref.fkine(Q[b]).A, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Jb[b], ref.jacobe(Q[b]), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ARMS)

@@ -95,13 +95,16 @@ def test_fk_jacobian_is_fk_and_the_flange_jacobian_and_batches_row_by_row(
             T, J = arm.fk_jacobian(q)
             np.testing.assert_allclose(T, arm.fk(q), rtol=0, atol=1e-15)
             np.testing.assert_allclose(J, arm.jacobian(q, frame="flange"), rtol=0, atol=1e-14)
-        # Batched: each row as alone, bit for bit.
-        Q = rng.uniform(arm.q_min, arm.q_max, size=(6, arm.dof))
+        # Batched (a campaign's lockstep size): each row as alone, bit for bit.
+        Q = rng.uniform(arm.q_min, arm.q_max, size=(256, arm.dof))
         Tb, Jb = arm.fk_jacobian_batch(Q)
-        for b in range(6):
-            T1, J1 = arm.fk_jacobian(Q[b])
-            np.testing.assert_array_equal(Tb[b], T1)
-            np.testing.assert_array_equal(Jb[b], J1)
+        assert Tb.shape == (256, 4, 4) and Jb.shape == (256, 6, arm.dof)
+        for b in range(256):
+            T1, J1 = arm.fk_jacobian_batch(Q[b : b + 1])
+            assert np.array_equal(Tb[b], T1[0]) and np.array_equal(Jb[b], J1[0]), b
+        # And inside a batch of another size.
+        T7, J7 = arm.fk_jacobian_batch(Q[100:107])
+        assert np.array_equal(T7, Tb[100:107]) and np.array_equal(J7, Jb[100:107])
 
 
 def test_executor_saturates_checks_limits_and_integrates() -> None:

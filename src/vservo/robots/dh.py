@@ -27,10 +27,6 @@ Array = NDArray[np.float64]
 NUMERIC_IK_ITERATIONS = 200
 NUMERIC_IK_RESTARTS = 48  # a tool-down Puma pose converges from ~1 random start in 10
 NUMERIC_IK_TOL = 1e-10
-#: Component orders of a cross product (y, z, x) and (z, x, y), and the 4 x 4 identity.
-_YZX = np.array([1, 2, 0])
-_ZXY = np.array([2, 0, 1])
-_I4 = np.eye(4)
 
 
 @dataclass(frozen=True)
@@ -257,14 +253,22 @@ class SerialArm:
         return T[0], J[0]
 
     @cached_property
-    def _dh_coefficients(self) -> tuple[Array, Array]:
-        """``(offsets (n,), K (n, 3, 16))``: link i's transform, flattened, is
-        ``[1, cos(theta_i), sin(theta_i)] @ K[i]`` (each entry of ``A_i`` is linear in them)."""
+    def _dh_link_coefficients(self) -> tuple[Array, Array]:
+        """Constants of :meth:`fk_jacobian_batch`: ``(offsets (n,), K (n, 3, 16))``.
+
+        Link i's transform, flattened row by row, is ``[1, cos(theta_i), sin(theta_i)] @ K[i]``::
+
+            A = [[c, -s ca,  s sa, a c],
+                 [s,  c ca, -c sa, a s],
+                 [0,  sa,    ca,   d  ],
+                 [0,  0,     0,    1  ]]
+
+        Each entry has at most one non-zero coefficient, so the product is exact (the
+        coefficient times ``cos`` or ``sin``, rounded once) whatever the summation order.
+        """
         K = np.zeros((self.dof, 3, 16))
         for i, (a, alpha, d, _) in enumerate(self._dh_rows):
             ca, sa = math.cos(alpha), math.sin(alpha)
-            # Rows of A = [[ct, -st ca, st sa, a ct], [st, ct ca, -ct sa, a st], [0, sa, ca, d],
-            # [0, 0, 0, 1]], entry by entry: constant, cos and sin coefficients.
             K[i, 0, [9, 10, 11, 15]] = [sa, ca, d, 1.0]
             K[i, 1, [0, 3, 5, 6]] = [1.0, a, ca, -sa]
             K[i, 2, [1, 2, 4, 7]] = [-ca, sa, 1.0, a]
@@ -273,35 +277,49 @@ class SerialArm:
     def fk_jacobian_batch(self, q: Array) -> tuple[Array, Array]:
         """Flange poses (B, 4, 4) and flange-frame Jacobians (B, 6, n) at joint vectors (B, n).
 
-        One pass over the DH chain gives both (the loops need the camera pose and the
-        Jacobian at every step), vectorised over the batch; each row depends on its own
-        ``q`` alone. Equal to :meth:`fk` and :meth:`jacobian` (``frame="flange"``) to
-        rounding (1e-15; the test suite checks it).
+        The loops need the camera pose and the Jacobian at every step, of one run (B = 1:
+        the cost is the number of numpy calls, ~20 here) or of many in lockstep (B ~ 100-256:
+        the cost is the work per row). One backward pass over the DH chain, every row at once:
+
+        1. all link transforms ``A_i`` (n, B, 4, 4) in one ``matmul`` of
+           ``[1, cos, sin](theta)`` with the constants of :attr:`_dh_link_coefficients`;
+        2. ``U_i = A_i A_(i+1) ... A_(n-1)``, the flange pose in DH frame i, by n - 1
+           stacked 4 x 4 ``matmul``; ``U_0`` is ``T_base_flange``;
+        3. joint i turns about ``z`` of frame i; with ``U_i = (R, p)`` its flange-frame
+           column is ``omega = R^T z = R[2, :]`` and ``v = R^T (z x p) = p_x R[1, :] - p_y R[0, :]``
+           (the backward recursion of Corke's ``jacobe``): neither a base-frame Jacobian
+           nor its rotation into the flange frame is formed.
+
+        ``U`` is stored ``[link, row, b, column]``, so that step 3's elementwise products run
+        along the batch (long loops); each ``U_i`` is still a (B, 4, 4) stack of matrices for
+        ``matmul``. Only elementwise operations and per-row matrix products: each row depends
+        on its own ``q`` alone, bit for bit whatever B. Equal to :meth:`fk` and
+        :meth:`jacobian` (``frame="flange"``) to rounding (the chain is associated from the
+        flange; the test suite checks 1e-15 on poses and 1e-14 on Jacobians).
         """
-        offsets, K = self._dh_coefficients
+        offsets, K = self._dh_link_coefficients
         B, n = q.shape
-        th = q + offsets
-        W = np.empty((B, n, 1, 3))
-        W[:, :, 0, 0] = 1.0
-        W[:, :, 0, 1] = np.cos(th)
-        W[:, :, 0, 2] = np.sin(th)
-        A = (W @ K).reshape(B, n, 4, 4)
-        Ts = np.empty((n + 1, B, 4, 4))
-        Ts[0] = _I4
-        for i in range(n):
-            np.matmul(Ts[i], A[:, i], out=Ts[i + 1])
-        T = Ts[n]
-        z = Ts[:n, :, :3, 2]  # (n, B, 3) joint axes
-        d = T[:, :3, 3] - Ts[:n, :, :3, 3]  # (n, B, 3) joint origin to flange
-        Jb = np.empty((B, 6, n))
-        # z x d, the three components at once: (z1 d2 - z2 d1, z2 d0 - z0 d2, z0 d1 - z1 d0).
-        Jb[:, :3] = (z[..., _YZX] * d[..., _ZXY] - z[..., _ZXY] * d[..., _YZX]).transpose(1, 2, 0)
-        Jb[:, 3:] = z.transpose(1, 2, 0)
-        Rt = T[:, :3, :3].transpose(0, 2, 1)
+        W = np.ones((n, B, 3))  # [1, cos(theta), sin(theta)] per link and row
+        theta = q + offsets
+        np.cos(theta, out=W[:, :, 1].T)
+        np.sin(theta, out=W[:, :, 2].T)
+        A = np.matmul(W, K).reshape(n, B, 4, 4)
+        U = np.empty((n, 4, B, 4))
+        U_mat = U.transpose(0, 2, 1, 3)  # (n, B, 4, 4) views of the same numbers
+        right = U_mat[n - 1]
+        right[...] = A[n - 1]
+        for i in range(n - 2, -1, -1):
+            left = U_mat[i]
+            np.matmul(A[i], right, out=left)
+            right = left
+        U_cols = U.transpose(0, 1, 3, 2)  # [link, row, column, b]
+        # (R[0] p_y, R[1] p_x) of every link: (n, 2, 3, B), computed along b.
+        Rp = np.multiply(U_cols[:, :2, :3], U_cols[:, 1::-1, 3:], order="C")
         J = np.empty((B, 6, n))
-        np.matmul(Rt, Jb[:, :3], out=J[:, :3])
-        np.matmul(Rt, Jb[:, 3:], out=J[:, 3:])
-        return T, J
+        J_lrb = J.transpose(2, 1, 0)  # [link, twist row, b]
+        np.subtract(Rp[:, 1], Rp[:, 0], out=J_lrb[:, :3])
+        J_lrb[:, 3:] = U_cols[:, 2, :3]
+        return right, J
 
     def manipulability(self, q: ArrayLike) -> float:
         """Yoshikawa's measure ``sqrt(det(J^T J))`` of the base Jacobian (n <= 6)."""
