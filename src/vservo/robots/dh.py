@@ -290,7 +290,7 @@ class SerialArm:
            (the backward recursion of Corke's ``jacobe``): neither a base-frame Jacobian
            nor its rotation into the flange frame is formed.
 
-        ``U`` is stored ``[link, row, b, column]``, so that step 3's elementwise products run
+        ``U`` is stored ``[row, link, b, column]``, so that step 3's elementwise products run
         along the batch (long loops); each ``U_i`` is still a (B, 4, 4) stack of matrices for
         ``matmul``. Only elementwise operations and per-row matrix products: each row depends
         on its own ``q`` alone, bit for bit whatever B. Equal to :meth:`fk` and
@@ -299,26 +299,27 @@ class SerialArm:
         """
         offsets, K = self._dh_link_coefficients
         B, n = q.shape
-        W = np.ones((n, B, 3))  # [1, cos(theta), sin(theta)] per link and row
+        W = np.empty((n, B, 3))  # [1, cos(theta), sin(theta)] per link and row
+        W[..., 0] = 1.0
         theta = q + offsets
-        np.cos(theta, out=W[:, :, 1].T)
-        np.sin(theta, out=W[:, :, 2].T)
+        np.cos(theta, out=W[..., 1].T)
+        np.sin(theta, out=W[..., 2].T)
         A = np.matmul(W, K).reshape(n, B, 4, 4)
-        U = np.empty((n, 4, B, 4))
-        U_mat = U.transpose(0, 2, 1, 3)  # (n, B, 4, 4) views of the same numbers
+        U = np.empty((4, n, B, 4))  # U[row, i, b, column]
+        U_mat = U.transpose(1, 2, 0, 3)  # (n, B, 4, 4) views of the same numbers
         right = U_mat[n - 1]
         right[...] = A[n - 1]
         for i in range(n - 2, -1, -1):
             left = U_mat[i]
             np.matmul(A[i], right, out=left)
             right = left
-        U_cols = U.transpose(0, 1, 3, 2)  # [link, row, column, b]
-        # (R[0] p_y, R[1] p_x) of every link: (n, 2, 3, B), computed along b.
-        Rp = np.multiply(U_cols[:, :2, :3], U_cols[:, 1::-1, 3:], order="C")
+        U_cols = U.transpose(0, 1, 3, 2)  # U[row, i, column, b]
+        # (R[0] p_y, R[1] p_x) of every link, (2, n, 3, B), computed along b.
+        Rp = np.multiply(U_cols[:2, :, :3], U_cols[1::-1, :, 3:], order="C")
         J = np.empty((B, 6, n))
-        J_lrb = J.transpose(2, 1, 0)  # [link, twist row, b]
-        np.subtract(Rp[:, 1], Rp[:, 0], out=J_lrb[:, :3])
-        J_lrb[:, 3:] = U_cols[:, 2, :3]
+        J_T = J.T  # J[b, twist row, i] as [i, twist row, b]
+        np.subtract(Rp[1], Rp[0], out=J_T[:, :3])
+        J_T[:, 3:] = U_cols[2, :, :3]
         return right, J
 
     def manipulability(self, q: ArrayLike) -> float:
