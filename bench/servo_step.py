@@ -8,6 +8,9 @@ figure is the best of several repeats (us per step). Then the one-run step on th
 (``thesis-pose1``), the whole-run time of ``vservo simulate thesis-pose1 --controller ibvs``
 in process and as a command, and the run-step of many runs stepped in lockstep
 (:func:`vservo.sim.simulate_batch`, the campaign's path), on the free camera and the arm.
+Last, the arm kinematics of every step, ``SerialArm.fk_jacobian_batch`` (flange pose and
+flange Jacobian) at B = 1 (one run) to 256 (a campaign's lockstep), against
+roboticstoolbox-python's ``fkine`` + ``jacobe`` of the same DH model, row by row.
 
 Budgets (issue 11), as ratios against the toolbox's step timed here: one run's IBVS step
 >= 20x cheaper on the free camera and >= 8x on the RV-M1; a campaign's IBVS run-step
@@ -205,6 +208,27 @@ def whole_run_s() -> tuple[float, float, int]:
     return best, time.perf_counter() - t0, steps
 
 
+def fk_jacobian_us(B: int) -> tuple[float, float]:
+    """Best time (us) of the RV-M1's ``fk_jacobian_batch`` on B rows, and of roboticstoolbox's
+    ``fkine`` + ``jacobe`` on one row."""
+    import timeit
+
+    import roboticstoolbox as rtb
+
+    from vservo.robots import SerialArm, load_robot
+
+    arm = load_robot("rv-m1")
+    assert isinstance(arm, SerialArm)
+    ref = rtb.DHRobot([rtb.RevoluteDH(a=a, alpha=al, d=d, offset=o) for a, al, d, o in arm.dh])
+    Q = np.random.default_rng(5).uniform(arm.q_min, arm.q_max, size=(B, arm.dof))
+    n = max(50, 5000 // B)
+    ours = min(timeit.repeat(lambda: arm.fk_jacobian_batch(Q), number=n, repeat=REPEATS)) / n
+    peer = min(
+        timeit.repeat(lambda: (ref.fkine(Q[0]), ref.jacobe(Q[0])), number=50, repeat=REPEATS)
+    )
+    return ours * 1e6, peer / 50 * 1e6
+
+
 def main() -> int:
     # Interleave the measurements so that a busy machine slows both alike; keep the best.
     ours = law = peer = arm = math.inf
@@ -239,6 +263,13 @@ def main() -> int:
                 f"  ratio toolbox / vservo {peer / loop_us:6.1f} / {peer / whole_us:6.1f} x"
                 f"  (budget >= {BUDGET_BATCH:g} x)"
             )
+    print("RV-M1 flange pose + flange Jacobian (SerialArm.fk_jacobian_batch), best of", REPEATS)
+    for n in (1, *BATCHES):
+        ours, peer = fk_jacobian_us(n)
+        print(
+            f"  B = {n:3d}  {ours:7.1f} us/call  {ours / n:6.2f} us/row"
+            f"  ratio roboticstoolbox fkine+jacobe / vservo {peer * n / ours:7.1f} x per row"
+        )
     return 0
 
 
