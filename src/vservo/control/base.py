@@ -224,6 +224,17 @@ def _check_type(value: Any, hint: Any) -> str | None:
     return "expected " + " or ".join(names.get(t, str(t)) for t in options)
 
 
+_TYPE_HINTS: dict[type[Any], dict[str, Any]] = {}
+
+
+def _type_hints(cls: type[Any]) -> dict[str, Any]:
+    """``typing.get_type_hints(cls)``, once per options class (every controller asks)."""
+    hints = _TYPE_HINTS.get(cls)
+    if hints is None:
+        hints = _TYPE_HINTS[cls] = typing.get_type_hints(cls)
+    return hints
+
+
 def law_options(
     cls: type[Any], values: Mapping[str, Any], *, where: str, shared: bool = False
 ) -> Any:
@@ -234,7 +245,7 @@ def law_options(
     ``shared``: they were accepted beside), a value of the wrong type, or one the dataclass
     refuses.
     """
-    hints = typing.get_type_hints(cls)
+    hints = _type_hints(cls)
     own = [f.name for f in fields(cls)]
     for key, value in values.items():
         if key not in hints:

@@ -42,23 +42,31 @@ def point_interaction(xy: Array, Z: Array) -> Array:
     return point_interaction_batch(xy[None], Z[None])[0]
 
 
+#: ``_MONOMIALS @ _L_OF_MONOMIALS``: a point's two rows of the interaction matrix from the
+#: products ``m_i m_j`` of ``m = (1, x, y, 1/Z)`` (flat index ``4 i + j``), each entry a sum of
+#: +-1 times one or two of them: ``[-1/Z, 0, x/Z, x y, -(1 + x^2), y]`` and
+#: ``[0, -1/Z, y/Z, 1 + y^2, -x y, -x]``.
+_L_OF_MONOMIALS = np.zeros((16, 12))
+for _m, _col, _sign in ((3, 0, -1), (7, 2, 1), (6, 3, 1), (0, 4, -1), (5, 4, -1), (2, 5, 1),
+                        (3, 7, -1), (11, 8, 1), (0, 9, 1), (10, 9, 1), (6, 10, -1),
+                        (1, 11, -1)):  # fmt: skip
+    _L_OF_MONOMIALS[_m, _col] = _sign
+_L_OF_MONOMIALS.setflags(write=False)
+
+
 def point_interaction_batch(xy: Array, Z: Array) -> Array:
-    """Interaction matrices (B, 2N, 6) of points ``xy`` (B, N, 2) at depths ``Z`` (B, N) m."""
+    """Interaction matrices (B, 2N, 6) of points ``xy`` (B, N, 2) at depths ``Z`` (B, N) m.
+
+    Built from the products of ``(1, x, y, 1/Z)`` with one matrix product (the same numbers
+    as writing the twelve entries one by one, in a few whole-array operations).
+    """
     B, N = Z.shape
-    x, y = xy[..., 0], xy[..., 1]
-    iz = 1.0 / Z
-    L = np.zeros((B, N, 2, 6))
-    L[:, :, 0, 0] = -iz
-    L[:, :, 0, 2] = x * iz
-    L[:, :, 0, 3] = x * y
-    L[:, :, 0, 4] = -(1.0 + x * x)
-    L[:, :, 0, 5] = y
-    L[:, :, 1, 1] = -iz
-    L[:, :, 1, 2] = y * iz
-    L[:, :, 1, 3] = 1.0 + y * y
-    L[:, :, 1, 4] = -L[:, :, 0, 3]
-    L[:, :, 1, 5] = -x
-    return L.reshape(B, 2 * N, 6)
+    m = np.empty((4, B * N))  # points along the last axis: long inner loops whatever B
+    m[0] = 1.0
+    m[1:3] = xy.reshape(B * N, 2).T
+    np.divide(1.0, Z.reshape(B * N), out=m[3])
+    products = (m[:, None, :] * m[None, :, :]).reshape(16, B * N)
+    return (_L_OF_MONOMIALS.T @ products).T.reshape(B, 2 * N, 6)
 
 
 def ibvs_task(
@@ -115,9 +123,9 @@ class IBVSBatch(RowBatch):
         self.options = o
         self.needs_pose = o.depth == "estimated"
         self.gains = np.array([law.options.gain for law in laws])
-        self.xy_d = np.array([law._xy_d for law in laws])
-        self.Z_d = np.array([law._Z_d for law in laws])
-        self.L_d = np.array([law._L_desired for law in laws])
+        self.xy_d = np.array([law.context.goal.xy for law in laws])
+        self.Z_d = np.array([law.context.goal.Z_m for law in laws])
+        self.L_d = point_interaction_batch(self.xy_d, self.Z_d)
         self.P_obj = np.array([law.context.belief.points_obj_m for law in laws])
 
     def task(self, xy: Array, Z: Array, T_cam_obj: Array | None) -> tuple[Array, Array, Array]:
@@ -140,17 +148,15 @@ class IBVS(BaseController):
 
     def __init__(self, options: ServoOptions) -> None:
         super().__init__(options)
-        self._L_desired: Array | None = None
+        self._one: IBVSBatch | None = None
 
     def reset(self, context: ControlContext) -> None:
         super().reset(context)
-        g = context.goal
-        self._xy_d = g.xy
-        self._Z_d = g.Z_m
-        self._L_desired = interaction_matrix(g.xy, g.Z_m)
-        self._one = IBVSBatch([self])
+        self._one = None  # made at the first update (a run in lockstep never needs it)
 
     def update(self, obs: Observation) -> TaskCommand:
+        if self._one is None:
+            self._one = IBVSBatch([self])
         T = obs.T_cam_obj[None] if self._one.needs_pose else None
         e, L, gain = self._one.task(obs.xy[None], obs.Z_m[None], T)
         return TaskCommand(error=e[0], interaction=L[0], gain=float(gain[0]))

@@ -41,7 +41,7 @@ from vservo.control.base import (
     TwistCommand,
 )
 from vservo.errors import InputError
-from vservo.geometry import invert, se3_exp_batch, twist_transform
+from vservo.geometry import invert_batch, se3_exp_batch, skew_batch
 from vservo.linalg import solve_task_batch
 from vservo.robots import FreeCamera, SerialArm
 from vservo.sim.result import Status
@@ -69,11 +69,11 @@ def exp_step_batch(T: Array, xi: Array) -> Array:
 def saturate_batch(x: Array, limits: Array) -> Array:
     """Scale each row of ``x`` (B, k) so that no entry exceeds ``limits`` (k,) or (B, k) in
     magnitude, the direction kept: joint velocities, or a free camera's ``(v, omega)``."""
-    ratio = (np.abs(x) / limits).max(axis=1)
-    over = ratio > 1.0
-    if not over.any():  # nothing to scale (the usual case): x as it is
+    r = np.abs(x) / limits
+    if r.max() <= 1.0:  # nothing to scale (the usual case): x as it is
         return x
-    return np.where(over[:, None], x / np.maximum(ratio, 1.0)[:, None], x)
+    ratio = r.max(axis=1)
+    return np.where((ratio > 1.0)[:, None], x / np.maximum(ratio, 1.0)[:, None], x)
 
 
 def saturate_joint_velocity(qd: Array, qd_max: Array) -> Array:
@@ -111,6 +111,16 @@ def _rows_not_finite(x: Array) -> list[int]:
     return [] if finite.all() else np.flatnonzero(~finite.all(axis=1)).tolist()
 
 
+def _twist_transforms(T_a_b: Array) -> Array:
+    """:func:`vservo.geometry.twist_transform` of transforms (B, 4, 4): (B, 6, 6)."""
+    R = T_a_b[:, :3, :3]
+    V = np.zeros((T_a_b.shape[0], 6, 6))
+    V[:, :3, :3] = R
+    V[:, :3, 3:] = skew_batch(T_a_b[:, :3, 3]) @ R
+    V[:, 3:, 3:] = R
+    return V
+
+
 #: A run of a batch that a step ended: ``(row, status, message)``.
 Stop = tuple[int, Status, str]
 
@@ -145,11 +155,11 @@ class BatchExecutor:
         self.arm = robot if isinstance(robot, SerialArm) else None
         self.damping = damping
         self.rcond = singular_rcond
-        self.cV_f_belief = np.array(
-            [twist_transform(invert(w.belief.T_flange_cam)) for w in worlds]
-        )
-        self.cV_f_true = np.array([twist_transform(invert(w.T_flange_cam)) for w in worlds])
         self.T_flange_cam = np.array([w.T_flange_cam for w in worlds])
+        self.cV_f_belief = _twist_transforms(
+            invert_batch(np.array([w.belief.T_flange_cam for w in worlds]))
+        )
+        self.cV_f_true = _twist_transforms(invert_batch(self.T_flange_cam))
         lims = []
         for w in worlds:
             r = w.robot
@@ -214,7 +224,10 @@ class BatchExecutor:
             if feedforward is not None:
                 v = v + feedforward
             twist = v if self.unlimited else saturate_batch(v, self.twist_limits)
-            return self._finish(stops, t_s, exp_step_batch(T, twist * h_s), None, twist, None)
+            T_new = exp_step_batch(T, twist * h_s)
+            # A finite solution and gain give a finite twist: check only when needed.
+            checked = L is not None and not stops and feedforward is None
+            return self._finish(stops, t_s, T_new, None, twist, None, checked=checked)
         assert q is not None and self.fJ is not None
         J_cam = self.cV_f_belief @ self.fJ
         J = J_cam if L is None else L @ J_cam
@@ -230,11 +243,13 @@ class BatchExecutor:
                 )
             )
         qd = -gain[:, None] * x
+        checked = not stops  # x finite: so are qd and the twist (finite gains and models)
         if feedforward is not None:
             ff = solve_task_batch(J_cam, feedforward, max(self.damping, 1e-9), self.rcond)[0]
             qd = qd + ff
+            checked = False
         qd = saturate_batch(qd, self.arm.qd_max)
-        return self.joint_step(q, q + qd * h_s, qd, t_s, t_s + h_s, stops)
+        return self.joint_step(q, q + qd * h_s, qd, t_s, t_s + h_s, stops, checked=checked)
 
     def joint_step(
         self,
@@ -244,6 +259,8 @@ class BatchExecutor:
         t_s: float,
         when_s: float,
         stops: list[Stop] | None = None,
+        *,
+        checked: bool = False,
     ) -> BatchMotion:
         """Move the joints from ``q`` to ``q_new`` (B, n) with the (saturated) velocity ``qd``:
         the limits at ``when_s``, then the realised twist ``cV_f(true) fJ(q) qd`` and the new
@@ -252,15 +269,17 @@ class BatchExecutor:
         stops = [] if stops is None else stops
         arm = self.arm
         assert self.q_lo is not None and self.q_hi is not None
-        outside = (q_new < self.q_lo) | (q_new > self.q_hi)
-        ended = {b for b, _, _ in stops}
-        for b in np.flatnonzero(outside.any(axis=1)) if outside.any() else ():
-            if int(b) not in ended:
-                msg = joint_limit_message(arm, q_new[b], when_s)
-                assert msg is not None
-                stops.append((int(b), Status.JOINT_LIMIT, msg))
+        if (q_new < self.q_lo).any() or (q_new > self.q_hi).any():
+            outside = (q_new < self.q_lo) | (q_new > self.q_hi)
+            ended = {b for b, _, _ in stops}
+            for b in np.flatnonzero(outside.any(axis=1)):
+                if int(b) not in ended:
+                    msg = joint_limit_message(arm, q_new[b], when_s)
+                    assert msg is not None
+                    stops.append((int(b), Status.JOINT_LIMIT, msg))
+            checked = False
         twist = (self.cV_f_true @ (self.fJ @ qd[:, :, None]))[:, :, 0]
-        return self._finish(stops, t_s, None, q_new, twist, qd)
+        return self._finish(stops, t_s, None, q_new, twist, qd, checked=checked)
 
     def _finish(
         self,
@@ -270,14 +289,20 @@ class BatchExecutor:
         q: Array | None,
         twist: Array,
         qd: Array | None,
+        *,
+        checked: bool = False,
     ) -> BatchMotion:
-        ended = {b for b, _, _ in stops}
-        bad = _rows_not_finite(twist)
-        if qd is not None:
-            bad = sorted(set(bad) | set(_rows_not_finite(qd)))
-        for b in bad:
-            if int(b) not in ended:
-                stops.append((int(b), Status.DIVERGED, f"non-finite command at t = {t_s:.3f} s"))
+        """The state after the step; ``checked``: the command is known finite (no test)."""
+        if not checked:
+            ended = {b for b, _, _ in stops}
+            bad = _rows_not_finite(twist)
+            if qd is not None:
+                bad = sorted(set(bad) | set(_rows_not_finite(qd)))
+            for b in bad:
+                if int(b) not in ended:
+                    stops.append(
+                        (int(b), Status.DIVERGED, f"non-finite command at t = {t_s:.3f} s")
+                    )
         if q is not None:
             T = self.camera_pose(q)
         assert T is not None
