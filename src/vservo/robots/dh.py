@@ -277,25 +277,28 @@ class SerialArm:
     def fk_jacobian_batch(self, q: Array) -> tuple[Array, Array]:
         """Flange poses (B, 4, 4) and flange-frame Jacobians (B, 6, n) at joint vectors (B, n).
 
-        The loops need the camera pose and the Jacobian at every step, of one run (B = 1:
-        the cost is the number of numpy calls, ~20 here) or of many in lockstep (B ~ 100-256:
-        the cost is the work per row). One backward pass over the DH chain, every row at once:
+        The loops need the camera pose and the Jacobian at every step, of one run (B = 1: the
+        cost is the number of numpy calls, here n + 11 besides views) or of many in lockstep
+        (B ~ 100-256: the cost is the work per row). One backward pass over the DH chain,
+        every row at once:
 
         1. all link transforms ``A_i`` (n, B, 4, 4) in one ``matmul`` of
            ``[1, cos, sin](theta)`` with the constants of :attr:`_dh_link_coefficients`;
         2. ``U_i = A_i A_(i+1) ... A_(n-1)``, the flange pose in DH frame i, by n - 1
-           stacked 4 x 4 ``matmul``; ``U_0`` is ``T_base_flange``;
+           stacked 4 x 4 ``matmul``; the last, ``U_0``, is ``T_base_flange`` (returned as a
+           view of the work array);
         3. joint i turns about ``z`` of frame i; with ``U_i = (R, p)`` its flange-frame
            column is ``omega = R^T z = R[2, :]`` and ``v = R^T (z x p) = p_x R[1, :] - p_y R[0, :]``
            (the backward recursion of Corke's ``jacobe``): neither a base-frame Jacobian
            nor its rotation into the flange frame is formed.
 
-        ``U`` is stored ``[row, link, b, column]``, so that step 3's elementwise products run
-        along the batch (long loops); each ``U_i`` is still a (B, 4, 4) stack of matrices for
-        ``matmul``. Only elementwise operations and per-row matrix products: each row depends
-        on its own ``q`` alone, bit for bit whatever B. Equal to :meth:`fk` and
-        :meth:`jacobian` (``frame="flange"``) to rounding (the chain is associated from the
-        flange; the test suite checks 1e-15 on poses and 1e-14 on Jacobians).
+        ``U`` is stored ``[row, link, b, column]``: each ``U_i`` is a (B, 4, 4) stack of
+        matrices for ``matmul``, and step 3 reads it as ``[row, column, link, b]``, so that its
+        elementwise products run along the batch (long loops, few views). Only elementwise
+        operations and per-row matrix products: each row depends on its own ``q`` alone, bit
+        for bit whatever B. Equal to :meth:`fk` and :meth:`jacobian` (``frame="flange"``) to
+        rounding (the chain is associated from the flange; the test suite checks 1e-15 on
+        poses and 1e-14 on Jacobians).
         """
         offsets, K = self._dh_link_coefficients
         B, n = q.shape
@@ -313,13 +316,13 @@ class SerialArm:
             left = U_mat[i]
             np.matmul(A[i], right, out=left)
             right = left
-        U_cols = U.transpose(0, 1, 3, 2)  # U[row, i, column, b]
-        # (R[0] p_y, R[1] p_x) of every link, (2, n, 3, B), computed along b.
-        Rp = np.multiply(U_cols[:2, :, :3], U_cols[1::-1, :, 3:], order="C")
+        U_cols = U.transpose(0, 3, 1, 2)  # U[row, column, i, b]
+        # (R[0] p_y, R[1] p_x) of every link, (2, 3, n, B), computed along b.
+        Rp = np.multiply(U_cols[:2, :3], U_cols[1::-1, 3:], order="C")
         J = np.empty((B, 6, n))
-        J_T = J.T  # J[b, twist row, i] as [i, twist row, b]
-        np.subtract(Rp[1], Rp[0], out=J_T[:, :3])
-        J_T[:, 3:] = U_cols[2, :, :3]
+        J_rows = J.transpose(1, 2, 0)  # J[twist row, i, b]
+        np.subtract(Rp[1], Rp[0], out=J_rows[:3])
+        J_rows[3:] = U_cols[2, :3]
         return right, J
 
     def manipulability(self, q: ArrayLike) -> float:
