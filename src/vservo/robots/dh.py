@@ -278,23 +278,22 @@ class SerialArm:
         """Flange poses (B, 4, 4) and flange-frame Jacobians (B, 6, n) at joint vectors (B, n).
 
         The loops need the camera pose and the Jacobian at every step, of one run (B = 1: the
-        cost is the number of numpy calls, here n + 11 besides views) or of many in lockstep
+        cost is the number of numpy calls, here n + 9 besides views) or of many in lockstep
         (B ~ 100-256: the cost is the work per row). One backward pass over the DH chain,
         every row at once:
 
         1. all link transforms ``A_i`` (n, B, 4, 4) in one ``matmul`` of
            ``[1, cos, sin](theta)`` with the constants of :attr:`_dh_link_coefficients`;
         2. ``U_i = A_i A_(i+1) ... A_(n-1)``, the flange pose in DH frame i, by n - 1
-           stacked 4 x 4 ``matmul``; the last, ``U_0``, is ``T_base_flange`` (returned as a
-           view of the work array);
+           stacked 4 x 4 ``matmul`` over ``A`` in place; the last, ``U_0``, is
+           ``T_base_flange`` (returned as a view of that array);
         3. joint i turns about ``z`` of frame i; with ``U_i = (R, p)`` its flange-frame
            column is ``omega = R^T z = R[2, :]`` and ``v = R^T (z x p) = p_x R[1, :] - p_y R[0, :]``
            (the backward recursion of Corke's ``jacobe``): neither a base-frame Jacobian
            nor its rotation into the flange frame is formed.
 
-        ``U`` is stored ``[row, link, b, column]``: each ``U_i`` is a (B, 4, 4) stack of
-        matrices for ``matmul``, and step 3 reads it as ``[row, column, link, b]``, so that its
-        elementwise products run along the batch (long loops, few views). Only elementwise
+        Step 3 reads ``U`` (n, B, 4, 4) as ``[row, column, link, b]``, so that its elementwise
+        products run along the batch (long loops) on few views. Only elementwise
         operations and per-row matrix products: each row depends on its own ``q`` alone, bit
         for bit whatever B. Equal to :meth:`fk` and :meth:`jacobian` (``frame="flange"``) to
         rounding (the chain is associated from the flange; the test suite checks 1e-15 on
@@ -307,16 +306,13 @@ class SerialArm:
         theta = q + offsets
         np.cos(theta, out=W[..., 1].T)
         np.sin(theta, out=W[..., 2].T)
-        A = np.matmul(W, K).reshape(n, B, 4, 4)
-        U = np.empty((4, n, B, 4))  # U[row, i, b, column]
-        U_mat = U.transpose(1, 2, 0, 3)  # (n, B, 4, 4) views of the same numbers
-        right = U_mat[n - 1]
-        right[...] = A[n - 1]
+        U = np.matmul(W, K).reshape(n, B, 4, 4)  # A_i, overwritten by U_i from the flange
+        right = U[n - 1]
         for i in range(n - 2, -1, -1):
-            left = U_mat[i]
-            np.matmul(A[i], right, out=left)
+            left = U[i]
+            np.matmul(left, right, out=left)
             right = left
-        U_cols = U.transpose(0, 3, 1, 2)  # U[row, column, i, b]
+        U_cols = U.transpose(2, 3, 0, 1)  # U[row, column, i, b]
         # (R[0] p_y, R[1] p_x) of every link, (2, 3, n, B), computed along b.
         Rp = np.multiply(U_cols[:2, :3], U_cols[1::-1, 3:], order="C")
         J = np.empty((B, 6, n))
