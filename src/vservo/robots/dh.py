@@ -301,12 +301,12 @@ class SerialArm:
         """
         offsets, K = self._dh_link_coefficients
         B, n = q.shape
-        W = np.empty((n, B, 3))  # [1, cos(theta), sin(theta)] per link and row
-        W[..., 0] = 1.0
+        W = np.empty((3, B, n))  # [1, cos(theta), sin(theta)]; W.T is (n, B, 3)
+        W[0] = 1.0
         theta = q + offsets
-        np.cos(theta, out=W[..., 1].T)
-        np.sin(theta, out=W[..., 2].T)
-        U = np.matmul(W, K).reshape(n, B, 4, 4)  # A_i, overwritten by U_i from the flange
+        np.cos(theta, out=W[1])
+        np.sin(theta, out=W[2])
+        U = np.matmul(W.T, K).reshape(n, B, 4, 4)  # A_i, overwritten by U_i from the flange
         right = U[n - 1]
         for i in range(n - 2, -1, -1):
             left = U[i]
