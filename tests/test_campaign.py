@@ -165,6 +165,11 @@ def _campaign_args(scenario_file: Path, starts: int, chunk_starts: int) -> list[
     ]
 
 
+def _without_chunk_starts(args: list[str]) -> list[str]:
+    i = args.index("--chunk-starts")
+    return args[:i] + args[i + 2 :]
+
+
 def _cli(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "vservo", *args]
 
@@ -194,6 +199,9 @@ def test_killed_campaign_resumed_equals_the_uninterrupted_one(
     assert bad.returncode == 2 and "--starts" in bad.stderr, bad.stderr
     ok = subprocess.run(_cli([*args, "--resume"]), capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
+    # Without --chunk-starts a resume takes the directory's (1 here, not the default).
+    code = main([*_without_chunk_starts(args), "--resume"])
+    assert code == 0
     rows = read_results(out).to_pylist()
     assert [r["run_index"] for r in rows] == list(range(params.n_runs))  # none lost, none twice
     assert rows == ref_rows
@@ -420,7 +428,7 @@ def test_docs_and_help_give_the_default_chunk(capsys) -> None:
     assert f"| `--chunk-starts N` | starts per chunk (default {DEFAULT_CHUNK_STARTS}," in doc
     with pytest.raises(SystemExit):
         main(["campaign", "--help"])
-    assert f"(default {DEFAULT_CHUNK_STARTS})" in " ".join(capsys.readouterr().out.split())
+    assert f"(default {DEFAULT_CHUNK_STARTS};" in " ".join(capsys.readouterr().out.split())
 
 
 def test_progress_bar_on_a_terminal_shows_counts_per_status() -> None:

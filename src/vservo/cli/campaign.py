@@ -161,7 +161,8 @@ def run_parser() -> argparse.ArgumentParser:
         type=_positive_int("--chunk-starts"),
         default=None,
         metavar="N",
-        help="starts per chunk, the unit of work, batch and Parquet part (default 256)",
+        help="starts per chunk, the unit of work, batch and Parquet part (default 256; with "
+        "--resume, the campaign's own)",
     )
     p.add_argument(
         "--resume",
@@ -300,6 +301,19 @@ def _out(args: argparse.Namespace) -> TextIO:
     return sys.stderr if getattr(args, "json", None) == "-" else sys.stdout
 
 
+def _recorded_chunk_starts(args: argparse.Namespace) -> int | None:
+    """With ``--resume`` and no ``--chunk-starts``: the chunk size the campaign in ``--out``
+    was made with (the results do not depend on it; a default that changed since must not
+    refuse the resume). None otherwise."""
+    from vservo.campaign.store import MANIFEST, read_manifest
+
+    out = Path(args.out)
+    if not args.resume or not (out / MANIFEST).is_file():
+        return None
+    value = read_manifest(out).get("params", {}).get("chunk_starts")
+    return value if isinstance(value, int) and not isinstance(value, bool) and value > 0 else None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from vservo.campaign.plan import (
         DEFAULT_CHUNK_STARTS,
@@ -342,7 +356,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         spread_m=spread_m,
         errors=errors,
         seed=args.seed,
-        chunk_starts=args.chunk_starts or DEFAULT_CHUNK_STARTS,
+        chunk_starts=args.chunk_starts or _recorded_chunk_starts(args) or DEFAULT_CHUNK_STARTS,
         scenario_base_dir=base_dir,
     )
     from vservo.campaign.runner import run_campaign
