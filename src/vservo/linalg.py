@@ -106,7 +106,7 @@ def solve_task_batch(
         with np.errstate(invalid="ignore"):  # rows not certified: NaN, decided below
             certified = np.isfinite(_cholesky_or_nan(A - shift[:, None, None] * _eye(n)))
             x_fast = _solve_or_nan(A, (Jt @ e[:, :, None])[:, :, 0])
-        r_est = np.broadcast_to(math.sqrt(bound), (B,))
+        r_est = np.full(B, math.sqrt(bound))
         fast = certified[:, -1, -1]
         if fast.all():
             return x_fast, r_est
