@@ -81,13 +81,14 @@ class _Noise:
         self.any = bool((self.px > 0).any() or (self.z > 0).any())
         #: (B, NOISE_BLOCK, 3 N) standard normal draws: N x 2 pixel ones, then N depth ones.
         self.g = np.zeros((len(worlds), NOISE_BLOCK, 3 * n))
-        self.uv: Array = self.g
-        self.Z: Array = self.g
+        #: (NOISE_BLOCK, B, N, 2) and (NOISE_BLOCK, B, N): the scaled noise of the block.
+        self.uv: Array = np.zeros((NOISE_BLOCK, len(worlds), n, 2))
+        self.Z: Array = np.zeros((NOISE_BLOCK, len(worlds), n))
 
     def take(self, rows: NDArray[np.intp]) -> None:
         self.rngs = [self.rngs[i] for i in rows.tolist()]
-        for name in ("px", "z", "g", "uv", "Z"):
-            setattr(self, name, getattr(self, name)[rows])
+        self.px, self.z, self.g = self.px[rows], self.z[rows], self.g[rows]
+        self.uv, self.Z = self.uv[:, rows], self.Z[:, rows]
 
     def _draw(self) -> None:
         """The next NOISE_BLOCK images of every run: one draw per run, as image by image
@@ -103,8 +104,12 @@ class _Noise:
             elif z > 0:
                 g[b, :, n2:] = rng.standard_normal((NOISE_BLOCK, n))
         B = g.shape[0]
-        self.uv = (0.0 + self.px[:, None, None] * g[:, :, :n2]).reshape(B, NOISE_BLOCK, n, 2)
-        self.Z = 0.0 + self.z[:, None, None] * g[:, :, n2:]
+        # Image-major (NOISE_BLOCK, B, ...): each image's noise one contiguous block.
+        uv = (0.0 + self.px[:, None, None] * g[:, :, :n2]).transpose(1, 0, 2)
+        self.uv = np.ascontiguousarray(uv).reshape(NOISE_BLOCK, B, n, 2)
+        self.Z = np.ascontiguousarray(
+            (0.0 + self.z[:, None, None] * g[:, :, n2:]).transpose(1, 0, 2)
+        )
 
     def add(self, k: int, uv: Array, Z: Array) -> tuple[Array, Array]:
         """Measured pixels and depths of image ``k``: ``uv + noise``, ``Z + noise``."""
@@ -113,7 +118,7 @@ class _Noise:
         j = k % NOISE_BLOCK
         if j == 0:
             self._draw()
-        return uv + self.uv[:, j], Z + self.Z[:, j]
+        return uv + self.uv[j], Z + self.Z[j]
 
 
 class _Constants:
@@ -121,13 +126,19 @@ class _Constants:
 
     def __init__(self, worlds: Sequence[World]) -> None:
         self.P_base = np.array([w.points_base_m for w in worlds])
-        self.f = np.array([w.projection_constants[0] for w in worlds])
-        self.c = np.array([w.projection_constants[1] for w in worlds])
-        self.hi = np.array([w.projection_constants[2] for w in worlds])
+        B, N = self.P_base.shape[:2]
+
+        def per_point(rows: list[Any]) -> Array:  # (B, 2) -> (B, N, 2), contiguous
+            return np.repeat(np.array(rows, dtype=float)[:, None, :], N, axis=1)
+
+        #: (B, N, 2) true focal lengths, principal points and last pixels, per point.
+        self.f = per_point([w.projection_constants[0] for w in worlds])
+        self.c = per_point([w.projection_constants[1] for w in worlds])
+        self.hi = per_point([w.projection_constants[2] for w in worlds])
         self.goal = np.array([w.goal_uv_px for w in worlds])
-        #: (B, 1, 2) principal points and reciprocal focal lengths of the believed cameras.
-        self.c_b = np.array([[[w.belief.camera.cx, w.belief.camera.cy]] for w in worlds])
-        self.inv_f_b = 1.0 / np.array([[[w.belief.camera.fx, w.belief.camera.fy]] for w in worlds])
+        #: (B, N, 2) principal points and reciprocal focal lengths of the believed cameras.
+        self.c_b = per_point([[w.belief.camera.cx, w.belief.camera.cy] for w in worlds])
+        self.inv_f_b = 1.0 / per_point([[w.belief.camera.fx, w.belief.camera.fy] for w in worlds])
         self.P_obj = np.array([w.belief.points_obj_m for w in worlds])
 
     def take(self, rows: NDArray[np.intp]) -> _Constants:
@@ -311,10 +322,10 @@ def simulate_lockstep(
     t = 0.0
     k = 0
     while active.size:
-        uv, Z_true, visible = project_batch(K.P_base, T, K.f, K.c, K.hi)
+        uv, Z_true, seen_pts = project_batch(K.P_base, T, K.f, K.c, K.hi)
         uv_m, Z_m = noise.add(k, uv, Z_true)
-        all_seen = bool(visible.all())
-        err = pixel_error_batch(uv, K.goal, None if all_seen else visible)
+        all_seen = seen_pts is None or bool(seen_pts.all())
+        err = pixel_error_batch(uv, K.goal, None if all_seen else seen_pts)
         rec.image(t, active, T, uv_m, err, q)
 
         codes = monitor.observe(t, err, k)
@@ -322,6 +333,7 @@ def simulate_lockstep(
             ending: list[int] = []
             st: list[Status] = []
             msgs: list[str] = []
+            visible = np.ones(Z_true.shape, dtype=bool) if seen_pts is None else seen_pts
             seen = np.asarray(visible.all(axis=1), dtype=bool)
             for i in range(active.size):
                 if not seen[i]:

@@ -51,32 +51,41 @@ class Measurement(NamedTuple):
 
 def project_batch(
     points_base_m: Array, T_base_cam: Array, f: Array, c: Array, hi: Array
-) -> tuple[Array, Array, NDArray[np.bool_]]:
+) -> tuple[Array, Array, NDArray[np.bool_] | None]:
     """Pinhole projection (no distortion) of B runs' points: ``(uv (B, N, 2), Z (B, N),
-    visible (B, N))``.
+    visible (B, N) or None)``.
 
-    ``points_base_m`` (B, N, 3) in the base frame, true camera poses ``T_base_cam`` (B, 4, 4),
-    focal lengths ``f`` and principal points ``c`` (B, 2) px, ``hi`` (B, 2) the last pixel
-    ``(width - 1, height - 1)``. Points at or behind the camera get NaN pixels; a point is
-    visible when in front and inside the image (as :func:`vservo.camera.project`).
+    ``points_base_m`` (B, N, 3) in the base frame, true camera poses ``T_base_cam`` (B, 4, 4);
+    focal lengths ``f``, principal points ``c`` and the last pixels ``hi = (width - 1,
+    height - 1)``, px, per point (B, N, 2) (one run's camera repeated for its points: every
+    operation then runs along the points of all runs at once). Points at or behind the
+    camera get NaN pixels; a point is visible when in front and inside the image (as
+    :func:`vservo.camera.project`); ``visible`` is None when every point is (the usual
+    case, decided by three minima over the batch).
     """
     P_cam = (points_base_m - T_base_cam[:, None, :3, 3]) @ T_base_cam[:, :3, :3]  # R^T (p - t)
-    Z = P_cam[:, :, 2]
-    f3, c3 = f[:, None, :], c[:, None, :]
-    front = None
-    if Z.min() > 1e-9:  # every point in front (the usual case: no selections)
-        uv = f3 * P_cam[:, :, :2] / Z[:, :, None] + c3
-    else:
-        front = Z > 1e-9
-        Zs = np.where(front, Z, 1.0)
-        uv = f3 * P_cam[:, :, :2] / Zs[:, :, None] + c3
-        uv[~front] = np.nan
+    B, N = P_cam.shape[:2]
+    P = P_cam.reshape(B * N, 3)
+    Z = P[:, 2]
+    fp, cp = f.reshape(B * N, 2), c.reshape(B * N, 2)
+    uv = np.empty((B, N, 2))
+    u = uv.reshape(B * N, 2)
+    front = None if Z.min() > 1e-9 else Z > 1e-9  # None: every point in front
+    Zs = Z if front is None else np.where(front, Z, 1.0)
+    for j in range(2):  # f x / z + c, coordinate by coordinate along all the points
+        np.multiply(fp[:, j], P[:, j], out=u[:, j])
+        u[:, j] /= Zs
+        u[:, j] += cp[:, j]
+    if front is not None:
+        u[~front] = np.nan
+    elif u.min() >= 0.0 and (hi.reshape(B * N, 2) - u).min() >= 0.0:
+        return uv, P_cam[:, :, 2], None
     # Inside the image: 0 <= uv <= hi, both coordinates (NaN: not inside).
-    inside = np.minimum(uv, hi[:, None, :] - uv) >= 0.0
+    inside = np.minimum(uv, hi - uv) >= 0.0
     visible = inside[:, :, 0] & inside[:, :, 1]
     if front is not None:
-        visible &= front
-    return uv, Z, visible
+        visible &= front.reshape(B, N)
+    return uv, P_cam[:, :, 2], visible
 
 
 def pixel_error_batch(
@@ -109,10 +118,16 @@ def measure_ideal(world: World, T_base_cam: Array, rng: np.random.Generator) -> 
             world.camera, invert(T_base_cam) @ world.T_base_object, world.points_obj_m
         )
     else:
+        shape = (1, len(world.points_obj_m), 2)
         uvb, Zb, vb = project_batch(
-            world.points_base_m[None], T_base_cam[None], f[None], c[None], hi[None]
+            world.points_base_m[None],
+            T_base_cam[None],
+            np.broadcast_to(f, shape),
+            np.broadcast_to(c, shape),
+            np.broadcast_to(hi, shape),
         )
-        uv, Z, visible = uvb[0], Zb[0], vb[0]
+        uv, Z = uvb[0], Zb[0]
+        visible = np.ones(len(uv), dtype=bool) if vb is None else vb[0]
     uv_meas = uv
     Z_meas = Z
     if world.pixel_noise_px > 0:
