@@ -278,7 +278,7 @@ class BatchExecutor:
                     assert msg is not None
                     stops.append((int(b), Status.JOINT_LIMIT, msg))
             checked = False
-        twist = (self.cV_f_true @ (self.fJ @ qd[:, :, None]))[:, :, 0]
+        twist = np.einsum("bij,bj->bi", self.cV_f_true, np.einsum("bij,bj->bi", self.fJ, qd))
         return self._finish(stops, t_s, None, q_new, twist, qd, checked=checked)
 
     def _finish(
