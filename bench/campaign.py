@@ -13,7 +13,7 @@
    (``bench/servo_step.py``'s scene): the ratios toolbox step / campaign run-step and per-run
    loop / campaign run-step.
 
-Run with ``make bench`` (the whole campaign: a few minutes on the 2-core development
+Run with ``make bench`` (the whole campaign: under a minute on the 2-core development
 machine, chunks of 256 starts stepped in lockstep) or smaller: ``python bench/campaign.py
 --starts 20``.
 """
