@@ -126,7 +126,7 @@ class _Constants:
 
     def __init__(self, worlds: Sequence[World]) -> None:
         self.P_base = np.array([w.points_base_m for w in worlds])
-        B, N = self.P_base.shape[:2]
+        N = self.P_base.shape[1]
 
         def per_point(rows: list[Any]) -> Array:  # (B, 2) -> (B, N, 2), contiguous
             return np.repeat(np.array(rows, dtype=float)[:, None, :], N, axis=1)
