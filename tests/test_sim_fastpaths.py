@@ -160,3 +160,22 @@ def test_the_damping_grows_from_zero_at_the_border_to_its_largest_at_rank_loss(
         np.testing.assert_allclose(mu2, mu2[0], rtol=1e-5)  # a Tikhonov solution again
         mus.append(math.sqrt(mu2[0]))
     assert 0.0 < mus[0] < mus[1] < mus[2] <= DLS_MAX * 5.0
+
+
+def test_the_solve_without_numpys_private_gufuncs_is_the_same(
+    rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where numpy does not expose its linalg gufuncs, the public functions row by row give
+    the same solutions and the same rows certified (a singular row included)."""
+    from vservo import linalg
+
+    J = rng.normal(size=(5, 8, 6))
+    J[2, :, 5] = J[2, :, 4]  # rank 5: not certified, the SVD says singular
+    e = rng.normal(size=(5, 8))
+    x0, r0 = linalg.solve_task_batch(J, e, 0.0, 1e-9)
+    monkeypatch.setattr(linalg, "_gufunc_cholesky", None)
+    monkeypatch.setattr(linalg, "_gufunc_solve1", None)
+    x1, r1 = linalg.solve_task_batch(J, e, 0.0, 1e-9)
+    np.testing.assert_allclose(x1, x0, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(r1, r0, rtol=1e-9)
+    assert np.isnan(x1[2]).all() and not np.isnan(np.delete(x1, 2, axis=0)).any()

@@ -256,12 +256,16 @@ def twist_transform(T_a_b: ArrayLike) -> Array:
     expressed in a: ``xi_a = aVb @ xi_b`` with ``aVb = [[R, [t]x R], [0, R]]`` where
     ``R, t`` are the rotation and translation of ``T_a_b`` (ViSP's vpVelocityTwistMatrix).
     """
-    T = np.asarray(T_a_b, dtype=float)
-    R = T[:3, :3]
-    V = np.zeros((6, 6))
-    V[:3, :3] = R
-    V[:3, 3:] = skew(T[:3, 3]) @ R
-    V[3:, 3:] = R
+    return twist_transform_batch(np.asarray(T_a_b, dtype=float)[None])[0]
+
+
+def twist_transform_batch(T_a_b: Array) -> Array:
+    """:func:`twist_transform` of transforms (B, 4, 4): (B, 6, 6)."""
+    R = T_a_b[:, :3, :3]
+    V = np.zeros((T_a_b.shape[0], 6, 6))
+    V[:, :3, :3] = R
+    V[:, :3, 3:] = skew_batch(T_a_b[:, :3, 3]) @ R
+    V[:, 3:, 3:] = R
     return V
 
 
@@ -279,8 +283,6 @@ def pose_error(T_a: ArrayLike, T_b: ArrayLike) -> tuple[float, float]:
 #: ``[w]x`` flattened, entry by entry: which component of ``w`` and with which sign.
 _SKEW_FROM = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
 _SKEW_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
-_I3 = np.eye(3)
-_I3.setflags(write=False)
 
 
 def skew_batch(w: Array) -> Array:

@@ -81,8 +81,7 @@ def solve_task_batch(
     bound lambda_max(A)``), the normal equations ``A x = J^T e`` give the same ``J^+ e`` at a
     fraction of the cost of the SVD; those rows return ``r = sqrt(bound)``, the bound
     certified (``r`` is below the true ratio). The SVD decides, and measures ``r``, for the
-    other rows. Each row's numbers depend on that row alone
-    (not on the batch).
+    other rows. Each row's numbers depend on that row alone (not on the batch).
     """
     B, m, n = J.shape
     if damping > 0.0:

@@ -26,7 +26,7 @@ from vservo.control.base import Controller, make_controller
 from vservo.errors import InputError
 from vservo.robots import SerialArm
 from vservo.scenario import Scenario
-from vservo.sim.lockstep import simulate_lockstep, supports_lockstep
+from vservo.sim.lockstep import SERIES, simulate_lockstep, supports_lockstep
 from vservo.sim.measure import get_measure
 from vservo.sim.record import last_sample
 from vservo.sim.result import RunResult
@@ -40,8 +40,6 @@ from vservo.sim.world import World, build_worlds
 
 #: Most runs stepped together (a larger group is cut in pieces of this size).
 MAX_LOCKSTEP = 256
-#: What a result keeps of its time series: all of it, or the last sample.
-SERIES: tuple[str, ...] = ("all", "last")
 
 
 def simulate_batch(

@@ -41,7 +41,7 @@ from vservo.control.base import (
     TwistCommand,
 )
 from vservo.errors import InputError
-from vservo.geometry import invert_batch, se3_exp_batch, skew_batch
+from vservo.geometry import invert_batch, se3_exp_batch, twist_transform_batch
 from vservo.linalg import solve_task_batch
 from vservo.robots import FreeCamera, SerialArm
 from vservo.sim.result import Status
@@ -111,16 +111,6 @@ def _rows_not_finite(x: Array) -> list[int]:
     return [] if finite.all() else np.flatnonzero(~finite.all(axis=1)).tolist()
 
 
-def _twist_transforms(T_a_b: Array) -> Array:
-    """:func:`vservo.geometry.twist_transform` of transforms (B, 4, 4): (B, 6, 6)."""
-    R = T_a_b[:, :3, :3]
-    V = np.zeros((T_a_b.shape[0], 6, 6))
-    V[:, :3, :3] = R
-    V[:, :3, 3:] = skew_batch(T_a_b[:, :3, 3]) @ R
-    V[:, 3:, 3:] = R
-    return V
-
-
 #: A run of a batch that a step ended: ``(row, status, message)``.
 Stop = tuple[int, Status, str]
 
@@ -156,10 +146,10 @@ class BatchExecutor:
         self.damping = damping
         self.rcond = singular_rcond
         self.T_flange_cam = np.array([w.T_flange_cam for w in worlds])
-        self.cV_f_belief = _twist_transforms(
+        self.cV_f_belief = twist_transform_batch(
             invert_batch(np.array([w.belief.T_flange_cam for w in worlds]))
         )
-        self.cV_f_true = _twist_transforms(invert_batch(self.T_flange_cam))
+        self.cV_f_true = twist_transform_batch(invert_batch(self.T_flange_cam))
         lims = []
         for w in worlds:
             r = w.robot

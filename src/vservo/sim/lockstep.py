@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
+#: What a result keeps of its time series: all of it, or the last sample.
+SERIES: tuple[str, ...] = ("all", "last")
+
 #: Images of noise drawn at once from each run's generator.
 NOISE_BLOCK = 64
 
@@ -127,18 +130,15 @@ class _Constants:
     def __init__(self, worlds: Sequence[World]) -> None:
         self.P_base = np.array([w.points_base_m for w in worlds])
         N = self.P_base.shape[1]
-
-        def per_point(rows: list[Any]) -> Array:  # (B, 2) -> (B, N, 2), contiguous
-            return np.repeat(np.array(rows, dtype=float)[:, None, :], N, axis=1)
-
         #: (B, N, 2) true focal lengths, principal points and last pixels, per point.
-        self.f = per_point([w.projection_constants[0] for w in worlds])
-        self.c = per_point([w.projection_constants[1] for w in worlds])
-        self.hi = per_point([w.projection_constants[2] for w in worlds])
+        self.f = np.array([w.projection_constants[0] for w in worlds])
+        self.c = np.array([w.projection_constants[1] for w in worlds])
+        self.hi = np.array([w.projection_constants[2] for w in worlds])
         self.goal = np.array([w.goal_uv_px for w in worlds])
         #: (B, N, 2) principal points and reciprocal focal lengths of the believed cameras.
-        self.c_b = per_point([[w.belief.camera.cx, w.belief.camera.cy] for w in worlds])
-        self.inv_f_b = 1.0 / per_point([[w.belief.camera.fx, w.belief.camera.fy] for w in worlds])
+        cams = [w.belief.camera for w in worlds]
+        self.c_b = np.repeat(np.array([[[c.cx, c.cy]] for c in cams]), N, axis=1)
+        self.inv_f_b = 1.0 / np.repeat(np.array([[[c.fx, c.fy]] for c in cams]), N, axis=1)
         self.P_obj = np.array([w.belief.points_obj_m for w in worlds])
 
     def take(self, rows: NDArray[np.intp]) -> _Constants:
@@ -157,8 +157,8 @@ class _Recording:
     """
 
     def __init__(self, dof: int | None, keep: str = "all") -> None:
-        if keep not in ("all", "last"):
-            raise ValueError(f"series must be 'all' or 'last', got {keep!r}")
+        if keep not in SERIES:
+            raise ValueError(f"series must be one of {', '.join(SERIES)}, got {keep!r}")
         self.dof = dof
         self.keep_all = keep == "all"
         self.t: list[float] = []

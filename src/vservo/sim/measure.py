@@ -118,13 +118,8 @@ def measure_ideal(world: World, T_base_cam: Array, rng: np.random.Generator) -> 
             world.camera, invert(T_base_cam) @ world.T_base_object, world.points_obj_m
         )
     else:
-        shape = (1, len(world.points_obj_m), 2)
         uvb, Zb, vb = project_batch(
-            world.points_base_m[None],
-            T_base_cam[None],
-            np.broadcast_to(f, shape),
-            np.broadcast_to(c, shape),
-            np.broadcast_to(hi, shape),
+            world.points_base_m[None], T_base_cam[None], f[None], c[None], hi[None]
         )
         uv, Z = uvb[0], Zb[0]
         visible = np.ones(len(uv), dtype=bool) if vb is None else vb[0]

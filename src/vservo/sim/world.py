@@ -109,12 +109,19 @@ class World(CameraOnRobot):
 
     @cached_property
     def projection_constants(self) -> tuple[Array, Array, Array, bool]:
-        """``(f (2,), c (2,), (width - 1, height - 1), has_distortion)`` of the true camera."""
+        """``(f, c, (width - 1, height - 1), has_distortion)`` of the true camera, the first
+        three (N, 2) px: repeated for each point, as :func:`vservo.sim.measure.project_batch`
+        takes them."""
         c = self.camera
+        n = len(self.points_obj_m)
+
+        def per_point(pair: tuple[float, float]) -> Array:
+            return np.tile(np.array(pair, dtype=float), (n, 1))
+
         return (
-            np.array([c.fx, c.fy]),
-            np.array([c.cx, c.cy]),
-            np.array([c.width_px - 1.0, c.height_px - 1.0]),
+            per_point((c.fx, c.fy)),
+            per_point((c.cx, c.cy)),
+            per_point((c.width_px - 1.0, c.height_px - 1.0)),
             c.has_distortion,
         )
 
